@@ -1,0 +1,53 @@
+# syntax=docker/dockerfile:1
+# Sextant: the pose service with the bundled model store, as a non-root, runtime-only image.
+#
+#   docker build -t sextant:0.1.0 .
+#   docker run --rm -p 8080:8080 --cpus 2 --memory 2g sextant:0.1.0
+#   docker run --rm -p 8080:8080 -v "$PWD/my_store:/app/model_store:ro" sextant:0.1.0
+#
+# Configuration is environment only (SEXTANT_*; nested sections with "__", e.g.
+# SEXTANT_LIMITS__MAX_PIXELS); see docs/deployment.md. onnxruntime's thread count follows the
+# container's CPU quota (--cpus / resources.limits.cpu): the service reads the cgroup itself.
+
+ARG PYTHON_IMAGE=python:3.11-slim
+
+# --- build: install the package and its runtime dependencies into a venv ---------------
+FROM ${PYTHON_IMAGE} AS build
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PYTHONDONTWRITEBYTECODE=1
+RUN python -m venv /opt/venv
+ENV PATH=/opt/venv/bin:$PATH
+WORKDIR /src
+# README* may be absent; pyproject.toml always matches, so the COPY never fails.
+COPY pyproject.toml README* ./
+COPY service ./service
+# Runtime dependencies only: no [test] / [train] extras, no torch.
+RUN pip install --no-cache-dir . \
+    && python -c "import service, cv2, onnxruntime, fastapi, uvicorn"
+
+# --- runtime: the venv, the model store, an unprivileged user -------------------------
+FROM ${PYTHON_IMAGE} AS runtime
+LABEL org.opencontainers.image.title="sextant" \
+      org.opencontainers.image.description="HTTP service for 6D object pose estimation" \
+      org.opencontainers.image.licenses="Apache-2.0"
+RUN groupadd --system --gid 10001 sextant \
+    && useradd --system --uid 10001 --gid sextant --no-create-home \
+       --home-dir /nonexistent --shell /usr/sbin/nologin sextant
+COPY --from=build /opt/venv /opt/venv
+# The bundled store, read-only to the service user. Mount your own over it with
+# -v /path/to/store:/app/model_store:ro (no VOLUME here: an anonymous volume would keep
+# serving stale models after an image upgrade).
+COPY model_store /app/model_store
+ENV PATH=/opt/venv/bin:$PATH \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    SEXTANT_HOST=0.0.0.0 \
+    SEXTANT_PORT=8080 \
+    SEXTANT_STORE=/app/model_store
+WORKDIR /app
+USER 10001:10001
+EXPOSE 8080
+HEALTHCHECK --interval=15s --timeout=5s --start-period=60s --retries=3 \
+    CMD ["python", "-c", "import os, urllib.request; urllib.request.urlopen('http://127.0.0.1:' + os.environ.get('SEXTANT_PORT', '8080') + '/healthz', timeout=4)"]
+ENTRYPOINT ["sextant", "serve"]

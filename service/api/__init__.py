@@ -1,0 +1,1 @@
+"""The HTTP edge: routes, request parsing, problem responses, metrics, rendering."""

@@ -1,0 +1,198 @@
+"""HTTP request -> decoded pose query: multipart or JSON, uploads, URLs or base64.
+
+Two steps with timings of their own: *fetch* (read uploads, download URLs, decode base64) and
+*decode* (images to arrays, camera checks), the latter off the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import base64
+import binascii
+import json
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from fastapi import Request
+from pydantic import ValidationError
+from starlette.datastructures import UploadFile
+
+from service.errors import CameraError, ImageDecodeError, InputError, UnsupportedMediaType
+from service.io.camera import Camera, parse_camera
+from service.io.fetch import UrlFetcher
+from service.io.images import decode_depth, decode_rgb
+from service.settings import Settings
+
+from .schemas import PoseOptions, PoseRequestJSON
+
+_OPTION_FIELDS = set(PoseOptions.model_fields)
+_MULTIPART_FIELDS = _OPTION_FIELDS | {"rgb", "depth", "camera"}
+
+
+@dataclass(frozen=True)
+class RawPose:
+    rgb: bytes
+    depth: bytes | None
+    camera: dict[str, Any]
+    options: PoseOptions
+    fetch_ms: float
+
+
+@dataclass(frozen=True)
+class DecodedPose:
+    rgb: np.ndarray
+    depth_mm: np.ndarray | None
+    camera: Camera
+    options: PoseOptions
+    fetch_ms: float
+    decode_ms: float
+
+
+def _options(values: dict[str, Any], *, field_prefix: str = "") -> PoseOptions:
+    try:
+        return PoseOptions.model_validate(values)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise InputError(f"{field_prefix}{loc}: {err['msg']}", field=loc) from None
+
+
+def _split_objects(value: str) -> list[str]:
+    value = value.strip()
+    if value.startswith("["):
+        try:
+            items = json.loads(value)
+        except json.JSONDecodeError:
+            raise InputError("objects: not a JSON list", field="objects") from None
+        if not isinstance(items, list):
+            raise InputError("objects: not a JSON list", field="objects")
+        return [str(i) for i in items]
+    return [v for v in (s.strip() for s in value.split(",")) if v]
+
+
+async def _read_multipart(request: Request, settings: Settings) -> RawPose:
+    t0 = time.perf_counter()
+    try:
+        form = await request.form(
+            max_files=4, max_fields=32, max_part_size=settings.limits.max_request_bytes
+        )
+    except InputError:
+        raise
+    except Exception as exc:
+        raise InputError(f"unreadable multipart body ({exc})", field="body") from None
+    try:
+        unknown = sorted(set(form.keys()) - _MULTIPART_FIELDS)
+        if unknown:
+            raise InputError(f"unknown form field(s): {', '.join(unknown)}", field=unknown[0])
+        files: dict[str, bytes] = {}
+        for name in ("rgb", "depth"):
+            part = form.get(name)
+            if part is None:
+                continue
+            if isinstance(part, UploadFile):
+                files[name] = await part.read()
+            else:
+                files[name] = part.encode("latin-1", errors="replace")
+        if "rgb" not in files:
+            raise InputError("the form needs a file field 'rgb'", field="rgb")
+        cam_text = form.get("camera")
+        if cam_text is None:
+            raise CameraError(
+                "the form needs a field 'camera' (JSON: fx, fy, cx, cy)", field="camera"
+            )
+        if isinstance(cam_text, UploadFile):
+            cam_text = (await cam_text.read()).decode("utf-8", errors="replace")
+        try:
+            camera = json.loads(cam_text)
+        except json.JSONDecodeError:
+            raise CameraError("camera: not valid JSON", field="camera") from None
+        if not isinstance(camera, dict):
+            raise CameraError("camera: must be a JSON object", field="camera")
+        values: dict[str, Any] = {}
+        for key in _OPTION_FIELDS:
+            v = form.get(key)
+            if v is None or isinstance(v, UploadFile) or v == "":
+                continue
+            values[key] = _split_objects(v) if key == "objects" else v
+        options = _options(values)
+    finally:
+        await form.close()
+    return RawPose(
+        files["rgb"], files.get("depth"), camera, options, (time.perf_counter() - t0) * 1000.0
+    )
+
+
+def _b64(value: str, field: str) -> bytes:
+    if "," in value[:64] and value.startswith("data:"):
+        value = value.split(",", 1)[1]
+    try:
+        return base64.b64decode(value, validate=True)
+    except (binascii.Error, ValueError):
+        raise ImageDecodeError(f"{field}: not valid base64", field=field) from None
+
+
+async def _read_json(request: Request, fetcher: UrlFetcher) -> RawPose:
+    t0 = time.perf_counter()
+    body = await request.body()
+    try:
+        raw = json.loads(body)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise InputError("the body is not valid JSON", field="body") from None
+    try:
+        req = PoseRequestJSON.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"]) or "body"
+        raise InputError(f"{loc}: {err['msg']}", field=loc) from None
+
+    async def source(name: str, required: bool) -> bytes | None:
+        url, b64 = getattr(req, f"{name}_url"), getattr(req, f"{name}_base64")
+        if url is not None and b64 is not None:
+            raise InputError(f"give {name}_url or {name}_base64, not both", field=f"{name}_url")
+        if url is not None:
+            return await fetcher.fetch(url, field=f"{name}_url")
+        if b64 is not None:
+            return _b64(b64, f"{name}_base64")
+        if required:
+            raise InputError(f"the body needs {name}_url or {name}_base64", field=f"{name}_url")
+        return None
+
+    rgb, depth = await asyncio.gather(source("rgb", True), source("depth", False))
+    camera = req.camera.model_dump(exclude_none=True)
+    options = PoseOptions.model_validate(req.model_dump(include=_OPTION_FIELDS))
+    return RawPose(rgb, depth, camera, options, (time.perf_counter() - t0) * 1000.0)  # type: ignore[arg-type]
+
+
+async def read_pose_request(request: Request, settings: Settings, fetcher: UrlFetcher) -> RawPose:
+    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if ctype == "multipart/form-data":
+        return await _read_multipart(request, settings)
+    if ctype == "application/json":
+        return await _read_json(request, fetcher)
+    raise UnsupportedMediaType(
+        f"content type {ctype or '(none)'!r} is not accepted; send multipart/form-data or "
+        "application/json",
+        field="content-type",
+    )
+
+
+def decode_pose(raw: RawPose, settings: Settings) -> DecodedPose:
+    """Blocking: decode the images and check the camera against them."""
+    t0 = time.perf_counter()
+    rgb = decode_rgb(raw.rgb, field="rgb", max_pixels=settings.limits.max_pixels)
+    hw = (rgb.shape[0], rgb.shape[1])
+    camera = parse_camera(raw.camera, image_hw=hw, field="camera")
+    depth_mm = None
+    if raw.depth is not None:
+        depth_mm = decode_depth(
+            raw.depth,
+            field="depth",
+            expected_hw=hw,
+            max_pixels=settings.limits.max_pixels,
+            depth_scale_mm=camera.depth_scale_mm,
+        ).depth_mm
+    return DecodedPose(
+        rgb, depth_mm, camera, raw.options, raw.fetch_ms, (time.perf_counter() - t0) * 1000.0
+    )

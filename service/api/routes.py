@@ -1,0 +1,340 @@
+"""The endpoints. Handlers parse, call the runtime, and shape the response; nothing else."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Coroutine
+from typing import Any, TypeVar
+
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import JSONResponse
+
+from service.api.render import draw_poses, encode_png
+from service.api.requests import DecodedPose, decode_pose, read_pose_request
+from service.api.schemas import (
+    BatchingOut,
+    BatchOut,
+    Health,
+    ImageInfo,
+    ModelOut,
+    ModelsResponse,
+    ObjectOut,
+    PipelineOut,
+    PipelineRef,
+    PoseOut,
+    PoseRequestJSON,
+    PoseResponse,
+    Problem,
+    SolverOut,
+    TensorOut,
+    Timings,
+)
+from service.errors import DeadlineExceeded, InputError, Overloaded, UnknownPipeline
+from service.pipeline.runner import PipelineResult, PosePipeline, PoseQuery
+from service.runtime import Runtime
+from service.store.loader import LoadedModel
+
+T = TypeVar("T")
+
+router = APIRouter()
+
+_PROBLEM = {"model": Problem, "content": {"application/problem+json": {}}}
+_POSE_ERRORS: dict[int | str, dict[str, Any]] = {
+    s: {**_PROBLEM, "description": d}
+    for s, d in {
+        400: "unreadable image, bad camera, depth of another size, refused URL",
+        401: "missing or wrong API key (when keys are configured)",
+        404: "unknown pipeline",
+        413: "body or image too large",
+        415: "unsupported media type",
+        422: "validation failed",
+        503: "a queue is full or the models are still warming up (see Retry-After)",
+        504: "deadline exceeded",
+    }.items()
+}
+
+_MULTIPART_SCHEMA = {
+    "type": "object",
+    "required": ["rgb", "camera"],
+    "properties": {
+        "rgb": {"type": "string", "format": "binary", "description": "PNG or JPEG, 8-bit"},
+        "depth": {
+            "type": "string",
+            "format": "binary",
+            "description": "16-bit PNG in depth units, or float32 .npy in metres",
+        },
+        "camera": {
+            "type": "string",
+            "description": 'JSON: {"fx", "fy", "cx", "cy", optional "depth_scale" (mm/unit)}',
+        },
+        "pipeline": {"type": "string"},
+        "objects": {"type": "string", "description": "comma-separated ids or names"},
+        "min_confidence": {"type": "number", "minimum": 0, "maximum": 1},
+        "max_detections": {"type": "integer", "minimum": 1},
+        "refine": {"type": "string", "enum": ["none", "icp"]},
+        "timeout_ms": {"type": "integer", "minimum": 1},
+    },
+}
+_POSE_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {"schema": _MULTIPART_SCHEMA},
+            "application/json": {"schema": {"$ref": "#/components/schemas/PoseRequestJSON"}},
+        },
+    }
+}
+
+
+def _runtime(request: Request) -> Runtime:
+    return request.app.state.runtime  # type: ignore[no-any-return]
+
+
+async def _until_disconnect(request: Request) -> None:
+    while True:
+        message = await request.receive()
+        if message["type"] == "http.disconnect":
+            return
+
+
+async def _unless_disconnected(request: Request, work: Coroutine[Any, Any, T]) -> T:
+    """Run ``work``; if the client goes away first, cancel it so its queued items are dropped."""
+    task = asyncio.ensure_future(work)
+    watcher = asyncio.ensure_future(_until_disconnect(request))
+    try:
+        await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
+        if not task.done():
+            task.cancel()
+            raise DeadlineExceeded("the client disconnected")
+        return task.result()
+    finally:
+        watcher.cancel()
+
+
+async def _run_pose(request: Request) -> tuple[DecodedPose, PosePipeline, PipelineResult, float]:
+    rt = _runtime(request)
+    settings = rt.settings
+    started = request.state.started
+    if not rt.ready:
+        raise Overloaded("the models are still warming up", retry_after_s=2)
+    raw = await read_pose_request(request, settings, request.app.state.fetcher)
+    try:
+        pipeline = rt.pipeline(raw.options.pipeline)
+    except UnknownPipeline:
+        raise
+    opts = raw.options
+    timeout_ms = opts.timeout_ms or settings.limits.default_timeout_ms
+    if timeout_ms > settings.limits.max_timeout_ms:
+        raise InputError(
+            f"timeout_ms {timeout_ms} is over the limit of {settings.limits.max_timeout_ms}",
+            field="timeout_ms",
+        )
+    max_det = opts.max_detections or settings.limits.max_detections
+    if max_det > settings.limits.max_detections:
+        raise InputError(
+            f"max_detections {max_det} is over the limit of {settings.limits.max_detections}",
+            field="max_detections",
+        )
+    objects = None
+    if opts.objects:
+        try:
+            objects = frozenset(pipeline.objects.resolve(opts.objects))
+        except ValueError as exc:
+            raise InputError(f"objects: {exc}", field="objects") from None
+    decoded = await asyncio.to_thread(decode_pose, raw, settings)
+    query = PoseQuery(
+        rgb=decoded.rgb,
+        K=decoded.camera.K(),
+        deadline=started + timeout_ms / 1000.0,
+        depth_mm=decoded.depth_mm,
+        objects=objects,
+        min_confidence=opts.min_confidence,
+        max_detections=max_det,
+        refine=opts.refine,
+    )
+    result = await _unless_disconnected(request, pipeline.estimate(query))
+    total_ms = (time.monotonic() - started) * 1000.0
+    metrics = request.app.state.metrics
+    stage_ms = {"fetch": decoded.fetch_ms, "decode": decoded.decode_ms, **result.timings_ms}
+    for stage, ms in stage_ms.items():
+        metrics.stage_latency.labels(stage).observe(ms / 1000.0)
+    metrics.poses.labels(pipeline.name).inc(len(result.poses))
+    return decoded, pipeline, result, total_ms
+
+
+@router.post(
+    "/v1/pose",
+    response_model=PoseResponse,
+    responses=_POSE_ERRORS,
+    openapi_extra=_POSE_BODY,
+    summary="Estimate the 6D poses of the objects in an image",
+    tags=["pose"],
+)
+async def estimate_pose(request: Request) -> PoseResponse:
+    decoded, pipeline, result, total_ms = await _run_pose(request)
+    t = result.timings_ms
+    return PoseResponse(
+        request_id=request.state.request_id,
+        pipeline=PipelineRef(
+            name=pipeline.name,
+            version=pipeline.manifest.version,
+            detector=pipeline.detector.manifest.name,
+            pose_model=pipeline.pose_model.manifest.name,
+            kind=pipeline.kind,
+        ),
+        image=ImageInfo(width=decoded.rgb.shape[1], height=decoded.rgb.shape[0]),
+        poses=[
+            PoseOut(
+                object_id=p.object_id,
+                object_name=p.object_name,
+                confidence=round(p.confidence, 6),
+                detection_score=round(p.detection_score, 6),
+                bbox_xyxy=[round(v, 2) for v in p.bbox_xyxy],
+                rotation=p.R_cam_from_obj.tolist(),
+                translation_m=p.t_cam_from_obj_m.tolist(),
+                quaternion_xyzw=p.quaternion_xyzw.tolist(),
+                cuboid_px=p.cuboid_px.tolist(),
+                size_m=list(p.size_m) if p.size_m is not None else None,
+                solver=SolverOut(
+                    method=p.solver.method,
+                    inliers=p.solver.inliers,
+                    reprojection_error_px=p.solver.reprojection_error_px,
+                    fit_rmse_mm=p.solver.fit_rmse_mm,
+                    refined=p.solver.refined,
+                ),
+            )
+            for p in result.poses
+        ],
+        timings_ms=Timings(
+            fetch=decoded.fetch_ms,
+            decode=decoded.decode_ms + t["preprocess"],
+            queue_wait=t["queue_wait"],
+            detect=t["detect"],
+            pose=t["pose"],
+            solve=t["solve"],
+            refine=t["refine"],
+            total=total_ms,
+        ),
+        batch=BatchOut(detector=result.batch_detector, pose=result.batch_pose),
+    )
+
+
+@router.post(
+    "/v1/pose/render",
+    responses={
+        200: {"content": {"image/png": {}}, "description": "the image with poses drawn"},
+        **_POSE_ERRORS,
+    },
+    openapi_extra=_POSE_BODY,
+    response_class=Response,
+    summary="Draw the estimated poses (cuboid, axes, label) onto the image",
+    tags=["pose"],
+)
+async def render_pose(request: Request) -> Response:
+    decoded, _, result, _ = await _run_pose(request)
+    png = await asyncio.to_thread(
+        lambda: encode_png(draw_poses(decoded.rgb, result.poses, decoded.camera.K()))
+    )
+    return Response(content=png, media_type="image/png")
+
+
+def _model_out(rt: Runtime, m: LoadedModel) -> ModelOut:
+    cfg = rt.batch_configs[m.manifest.name]
+    return ModelOut(
+        name=m.manifest.name,
+        role=m.manifest.role,
+        kind=m.manifest.kind,
+        version=m.version,
+        input_size=list(m.manifest.preprocess.input_size),
+        inputs=[TensorOut(**t.model_dump()) for t in m.manifest.inputs],
+        outputs=[TensorOut(**t.model_dump()) for t in m.manifest.outputs],
+        batching=BatchingOut(
+            max_batch_size=cfg.max_batch_size,
+            max_delay_ms=cfg.max_delay_ms,
+            queue_size=cfg.queue_size,
+        ),
+    )
+
+
+def _pipeline_out(rt: Runtime, p: PosePipeline) -> PipelineOut:
+    return PipelineOut(
+        name=p.name,
+        version=p.manifest.version,
+        default=p.name == rt.store.default_pipeline,
+        description=p.manifest.description,
+        kind=p.kind,
+        needs_depth=p.needs_depth,
+        detector=_model_out(rt, p.detector),
+        pose_model=_model_out(rt, p.pose_model),
+        object_set=p.objects.name,
+        objects=[
+            ObjectOut(id=o.id, name=o.name, diameter_mm=o.diameter_mm, symmetric=o.symmetric)
+            for o in p.objects.objects.values()
+            if o.id in p.pose_model.manifest.classes
+        ],
+    )
+
+
+@router.get(
+    "/v1/models",
+    response_model=ModelsResponse,
+    tags=["models"],
+    summary="Pipelines, their models, batching settings and objects",
+)
+async def list_models(request: Request) -> ModelsResponse:
+    rt = _runtime(request)
+    return ModelsResponse(
+        default_pipeline=rt.store.default_pipeline,
+        pipelines=[_pipeline_out(rt, p) for _, p in sorted(rt.pipelines.items())],
+    )
+
+
+@router.get(
+    "/v1/models/{name}",
+    response_model=PipelineOut,
+    tags=["models"],
+    responses={404: {**_PROBLEM, "description": "unknown pipeline"}},
+    summary="One pipeline",
+)
+async def get_model(request: Request, name: str) -> PipelineOut:
+    rt = _runtime(request)
+    if name not in rt.pipelines:
+        raise UnknownPipeline(
+            f"no pipeline {name!r}; available: {', '.join(sorted(rt.pipelines))}", field="name"
+        )
+    return _pipeline_out(rt, rt.pipelines[name])
+
+
+@router.get("/healthz", response_model=Health, tags=["ops"], summary="Liveness")
+async def healthz() -> Health:
+    return Health(status="ok")
+
+
+@router.get(
+    "/readyz",
+    response_model=Health,
+    tags=["ops"],
+    summary="Readiness",
+    responses={503: {"model": Health, "description": "models not loaded/warmed up yet"}},
+)
+async def readyz(request: Request) -> Response:
+    if _runtime(request).ready:
+        return JSONResponse({"status": "ready"})
+    return JSONResponse({"status": "warming up"}, status_code=503, headers={"Retry-After": "2"})
+
+
+@router.get(
+    "/metrics",
+    tags=["ops"],
+    summary="Prometheus metrics",
+    responses={200: {"content": {"text/plain": {}}, "description": "exposition format"}},
+    response_class=Response,
+)
+async def metrics(request: Request) -> Response:
+    return Response(
+        request.app.state.metrics.render(), media_type="text/plain; version=0.0.4; charset=utf-8"
+    )
+
+
+__all__ = ["router", "PoseRequestJSON"]

@@ -1,0 +1,174 @@
+"""Pydantic models of the API's bodies; their JSON Schemas are the committed openapi.yaml."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Matrix3 = list[list[float]]
+
+
+class CameraIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    fx: float = Field(description="focal length x, pixels")
+    fy: float = Field(description="focal length y, pixels")
+    cx: float = Field(description="principal point x, pixels")
+    cy: float = Field(description="principal point y, pixels")
+    depth_scale: float | None = Field(
+        default=None, description="millimetres per unit of a 16-bit depth PNG (BOP); default 1"
+    )
+    width: int | None = None
+    height: int | None = None
+
+
+class PoseOptions(BaseModel):
+    """Options shared by the multipart and JSON forms of a pose request."""
+
+    model_config = ConfigDict(extra="forbid")
+    pipeline: str | None = Field(
+        default=None, description="pipeline name; default pipeline if unset"
+    )
+    objects: list[str] | None = Field(
+        default=None, description="object ids or names to keep (all if unset)"
+    )
+    min_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
+    max_detections: int | None = Field(default=None, ge=1)
+    refine: Literal["none", "icp"] = "none"
+    timeout_ms: int | None = Field(default=None, ge=1, description="deadline for this request")
+
+
+class PoseRequestJSON(PoseOptions):
+    """``application/json`` form: images by URL or base64, exactly one source each."""
+
+    rgb_url: str | None = None
+    rgb_base64: str | None = None
+    depth_url: str | None = None
+    depth_base64: str | None = None
+    camera: CameraIn
+
+
+class PipelineRef(BaseModel):
+    name: str
+    version: str
+    detector: str
+    pose_model: str
+    kind: str
+
+
+class ImageInfo(BaseModel):
+    width: int
+    height: int
+
+
+class SolverOut(BaseModel):
+    method: str
+    inliers: int
+    reprojection_error_px: float | None = None
+    fit_rmse_mm: float | None = None
+    refined: bool
+
+
+class PoseOut(BaseModel):
+    object_id: int
+    object_name: str
+    confidence: float = Field(ge=0.0, le=1.0)
+    detection_score: float
+    bbox_xyxy: list[float] = Field(min_length=4, max_length=4, description="pixels")
+    rotation: Matrix3 = Field(description="3x3 row-major, camera-from-object")
+    translation_m: list[float] = Field(min_length=3, max_length=3, description="camera frame, m")
+    quaternion_xyzw: list[float] = Field(min_length=4, max_length=4)
+    cuboid_px: list[list[float]] = Field(description="8 projected box corners then the centre, px")
+    size_m: list[float] | None = Field(
+        default=None, description="category-level kinds: box size, m"
+    )
+    solver: SolverOut
+
+
+class Timings(BaseModel):
+    fetch: float = 0.0
+    decode: float = 0.0
+    queue_wait: float = 0.0
+    detect: float = 0.0
+    pose: float = 0.0
+    solve: float = 0.0
+    refine: float = 0.0
+    total: float = 0.0
+
+
+class BatchOut(BaseModel):
+    detector: int = Field(description="size of the detector call that served this request")
+    pose: list[int] = Field(description="sizes of the pose-model calls that served its crops")
+
+
+class PoseResponse(BaseModel):
+    request_id: str
+    pipeline: PipelineRef
+    image: ImageInfo
+    poses: list[PoseOut]
+    timings_ms: Timings
+    batch: BatchOut
+
+
+class TensorOut(BaseModel):
+    name: str
+    shape: list[int]
+    dtype: str
+
+
+class BatchingOut(BaseModel):
+    max_batch_size: int
+    max_delay_ms: float
+    queue_size: int
+
+
+class ModelOut(BaseModel):
+    name: str
+    role: str
+    kind: str
+    version: int
+    input_size: list[int]
+    inputs: list[TensorOut]
+    outputs: list[TensorOut]
+    batching: BatchingOut
+
+
+class ObjectOut(BaseModel):
+    id: int
+    name: str
+    diameter_mm: float
+    symmetric: bool
+
+
+class PipelineOut(BaseModel):
+    name: str
+    version: str
+    default: bool
+    description: str
+    kind: str
+    needs_depth: bool
+    detector: ModelOut
+    pose_model: ModelOut
+    object_set: str
+    objects: list[ObjectOut]
+
+
+class ModelsResponse(BaseModel):
+    default_pipeline: str
+    pipelines: list[PipelineOut]
+
+
+class Health(BaseModel):
+    status: str
+
+
+class Problem(BaseModel):
+    """RFC 9457 problem details."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    request_id: str | None = None
+    field: str | None = None

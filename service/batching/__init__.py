@@ -1,0 +1,1 @@
+"""Dynamic batching: bounded queues, batch formation, the inference thread."""

@@ -1,0 +1,221 @@
+"""PVNet RANSAC voting: keypoint locations and their uncertainty from a unit-vector field.
+
+Coordinates are ``(x, y)`` pixel coordinates of the map (``x`` = column, ``y`` = row), in the map's
+own pixels (crop pixels for the ``vectorfield`` models; the caller maps them to image pixels).
+The vector field holds, for every pixel and keypoint ``k``, a unit vector ``(vectors[2k],
+vectors[2k + 1])`` = ``(dx, dy)`` pointing from the pixel towards the keypoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from service.errors import DegenerateInput, ShapeError
+
+__all__ = ["VotingResult", "vote_keypoints"]
+
+# Hypotheses farther than this many map sizes from the map centre come from near-parallel pixel
+# pairs: they are dropped (a box keypoint is never that far out of its crop).
+_MAX_DISTANCE_FACTOR = 4.0
+_BLOCK = 32  # candidates scored per block
+_PARALLEL_EPS = 1e-3  # |sin| of the angle between the two lines below this: no intersection
+
+
+@dataclass(frozen=True)
+class VotingResult:
+    """Voted keypoints, map pixel coordinates ``(x, y)``.
+
+    Attributes:
+        means_px: (K, 2) float64 keypoint estimates: the least-squares intersection of the lines
+            of the pixels voting for the best hypothesis (the best hypothesis itself when those
+            lines are near parallel).
+        covariances_px2: (K, 2, 2) float64 vote-weighted covariance of all hypotheses about the
+            mean, px^2 (PVNet's uncertainty for :func:`solve_pnp_uncertainty`).
+        votes: (K,) int64 number of pixels voting for the best hypothesis.
+        inlier_fraction: (K,) float64 ``votes`` / number of pixels used.
+    """
+
+    means_px: NDArray[np.float64]
+    covariances_px2: NDArray[np.float64]
+    votes: NDArray[np.int64]
+    inlier_fraction: NDArray[np.float64]
+
+
+def vote_keypoints(
+    mask: ArrayLike,
+    vectors: ArrayLike,
+    *,
+    hypotheses: int = 128,
+    cosine_threshold: float = 0.99,
+    seed: int = 0,
+    max_pixels: int | None = None,
+    min_pixels: int = 5,
+) -> VotingResult:
+    """RANSAC voting over the mask pixels for every keypoint at once.
+
+    For each keypoint, ``hypotheses`` random pixel pairs give candidate points (the intersection
+    of the two pixels' lines); a pixel votes for a candidate when the cosine between its vector and
+    the direction from it to the candidate exceeds ``cosine_threshold``. Votes are counted for all
+    keypoints, candidates and pixels at once (two batched matrix products per keypoint, no loop
+    over pixels): with ``d = h - p`` the test ``v.d > c |d|`` is ``min(v.d, (v.d)^2 - c^2 |d|^2)
+    > 0``, and both terms are bilinear in per-pixel and per-candidate monomials.
+
+    Args:
+        mask: (H, W) bool (or 0/1) object mask of the map.
+        vectors: (2K, H, W) float vector field, ``(dx, dy)`` interleaved per keypoint; vectors are
+            normalised here, zero or non-finite ones never vote.
+        hypotheses: candidates per keypoint.
+        cosine_threshold: vote threshold on the cosine, in (0, 1).
+        seed: seed of ``np.random.default_rng`` (pair sampling and pixel subsampling).
+        max_pixels: if set, at most this many mask pixels (a deterministic random subset) vote.
+        min_pixels: fewest mask pixels accepted.
+
+    Returns:
+        :class:`VotingResult` in map pixels ``(x, y)``.
+
+    Raises:
+        ShapeError: wrong shapes or parameters.
+        DegenerateInput: fewer than ``min_pixels`` mask pixels, or no keypoint line pair
+            intersects for some keypoint.
+    """
+    m = np.asarray(mask)
+    vf = np.asarray(vectors)
+    if m.ndim != 2:
+        raise ShapeError(f"mask must be (H, W), got {m.shape}", field="mask")
+    if vf.ndim != 3 or vf.shape[1:] != m.shape or vf.shape[0] % 2 or vf.shape[0] == 0:
+        raise ShapeError(
+            f"vectors must be (2K, H, W) with (H, W) = {m.shape}, got {vf.shape}", field="vectors"
+        )
+    if hypotheses < 1 or not (0.0 < cosine_threshold < 1.0):
+        raise ShapeError(
+            "hypotheses must be >= 1 and cosine_threshold in (0, 1)", field="cosine_threshold"
+        )
+    H, W = m.shape
+    n_kp = vf.shape[0] // 2
+    rng = np.random.default_rng(seed)
+
+    flat = np.flatnonzero(m.reshape(-1).astype(bool, copy=False))
+    if max_pixels is not None and flat.size > max_pixels:
+        flat = np.sort(rng.choice(flat, size=int(max_pixels), replace=False))
+    n_px = flat.size
+    if n_px < max(2, min_pixels):
+        raise DegenerateInput(
+            f"only {n_px} mask pixels to vote with (need {max(2, min_pixels)})", field="mask"
+        )
+    # pixel coordinates relative to the map centre keep the float32 expansions well conditioned
+    ox, oy = (W - 1) / 2.0, (H - 1) / 2.0
+    px = (flat % W).astype(np.float32) - np.float32(ox)
+    py = (flat // W).astype(np.float32) - np.float32(oy)
+    v = vf.reshape(n_kp, 2, H * W)[:, :, flat].astype(np.float32)  # (K, 2, P)
+    norm = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
+    good = np.isfinite(norm) & (norm > 1e-6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(good[:, None, :], v / norm[:, None, :], np.float32(0.0))
+    vx, vy = v[:, 0], v[:, 1]  # (K, P)
+
+    # --- hypotheses: intersections of the lines of random pixel pairs, (K, Hh) ----------------
+    pairs = rng.integers(0, n_px, size=(n_kp, hypotheses, 2))
+    i, j = pairs[..., 0], pairs[..., 1]
+    k_idx = np.arange(n_kp)[:, None]
+    v1x, v1y, v2x, v2y = vx[k_idx, i], vy[k_idx, i], vx[k_idx, j], vy[k_idx, j]
+    dx, dy = px[j] - px[i], py[j] - py[i]
+    cross = v1x * v2y - v1y * v2x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = (dx * v2y - dy * v2x) / cross
+    hx = px[i] + s * v1x
+    hy = py[i] + s * v1y
+    far = np.float32(_MAX_DISTANCE_FACTOR * max(H, W))
+    ok = (np.abs(cross) > _PARALLEL_EPS) & (i != j) & (np.abs(hx) < far) & (np.abs(hy) < far)
+    hx = np.where(ok, hx, np.float32(0.0))
+    hy = np.where(ok, hy, np.float32(0.0))
+    if not ok.any(axis=1).all():
+        raise DegenerateInput("no two pixel lines intersect for some keypoint", field="vectors")
+
+    # --- votes: candidates (K, Hh, 6) x pixel monomials (K, 6, P), contiguous for BLAS ---------
+    c2 = np.float32(cosine_threshold**2)
+    c = -(vx * px + vy * py)  # v.(h - p) = vx hx + vy hy + c
+    r2 = px * px + py * py
+    pix_q = np.empty((n_kp, 6, n_px), dtype=np.float32)
+    pix_q[:, 0] = vx * vx - c2
+    pix_q[:, 1] = vy * vy - c2
+    pix_q[:, 2] = 2 * vx * vy
+    pix_q[:, 3] = 2 * (vx * c + c2 * px)
+    pix_q[:, 4] = 2 * (vy * c + c2 * py)
+    pix_q[:, 5] = c * c - c2 * r2
+    pix_d = np.empty((n_kp, 3, n_px), dtype=np.float32)
+    pix_d[:, 0], pix_d[:, 1], pix_d[:, 2] = vx, vy, c
+    hyp_q = np.empty((n_kp, hypotheses, 6), dtype=np.float32)
+    hyp_q[..., 0], hyp_q[..., 1], hyp_q[..., 2] = hx * hx, hy * hy, hx * hy
+    hyp_q[..., 3], hyp_q[..., 4], hyp_q[..., 5] = hx, hy, 1.0
+    hyp_d = np.ascontiguousarray(hyp_q[..., 3:])
+    counts = np.empty((n_kp, hypotheses), dtype=np.int64)
+    # Blocks of candidates and preallocated buffers keep the working set in cache and avoid
+    # fresh page-faulting temporaries per keypoint (which cost more than the arithmetic).
+    blk = min(hypotheses, _BLOCK)
+    buf_d = np.empty((blk, n_px), dtype=np.float32)
+    buf_q = np.empty((blk, n_px), dtype=np.float32)
+    buf_in = np.empty((blk, n_px), dtype=np.bool_)
+    for k in range(n_kp):
+        for h0 in range(0, hypotheses, blk):
+            h1 = min(h0 + blk, hypotheses)
+            bd, bq, bi = buf_d[: h1 - h0], buf_q[: h1 - h0], buf_in[: h1 - h0]
+            np.matmul(hyp_d[k, h0:h1], pix_d[k], out=bd)
+            np.matmul(hyp_q[k, h0:h1], pix_q[k], out=bq)
+            np.minimum(bd, bq, out=bd)
+            np.greater(bd, 0.0, out=bi)
+            counts[k, h0:h1] = np.add.reduce(bi.view(np.uint8), axis=1, dtype=np.int32)
+    counts[~ok] = 0
+
+    best = np.argmax(counts, axis=1)
+    votes = counts[np.arange(n_kp), best]
+    bx, by = (
+        hx[np.arange(n_kp), best].astype(np.float64),
+        hy[np.arange(n_kp), best].astype(np.float64),
+    )
+    # inliers of the best candidate (K, P), then the least-squares intersection of their lines
+    dot = vx * bx[:, None].astype(np.float32) + vy * by[:, None].astype(np.float32) + c
+    best_q = np.stack([bx * bx, by * by, bx * by, bx, by, np.ones_like(bx)], axis=1)
+    q = np.einsum("ki,kip->kp", best_q.astype(np.float32), pix_q)
+    inl_best = (np.minimum(dot, q) > 0) & good
+    means = _line_intersections(px, py, vx, vy, inl_best, np.stack([bx, by], axis=1))
+
+    wts = counts.astype(np.float64)
+    wsum = wts.sum(axis=1)
+    dh = np.stack([hx, hy], axis=2).astype(np.float64) - means[:, None, :]  # (K, Hh, 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cov = np.einsum("kh,khi,khj->kij", wts, dh, dh) / wsum[:, None, None]
+    cov[wsum == 0] = np.nan
+    means = means + np.array([ox, oy])
+    return VotingResult(means, cov, votes.astype(np.int64), votes / float(n_px))
+
+
+def _line_intersections(
+    px: NDArray[np.float32],
+    py: NDArray[np.float32],
+    vx: NDArray[np.float32],
+    vy: NDArray[np.float32],
+    inl: NDArray[np.bool_],
+    fallback: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Per keypoint, the point minimising the squared distances to the inlier pixels' lines."""
+    w = inl.astype(np.float64)
+    nx, ny = -vy.astype(np.float64), vx.astype(np.float64)  # line normals
+    b = nx * px + ny * py  # n . p
+    A = np.stack(
+        [
+            np.stack([(w * nx * nx).sum(1), (w * nx * ny).sum(1)], -1),
+            np.stack([(w * nx * ny).sum(1), (w * ny * ny).sum(1)], -1),
+        ],
+        -2,
+    )
+    rhs = np.stack([(w * nx * b).sum(1), (w * ny * b).sum(1)], -1)
+    det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
+    tr = A[:, 0, 0] + A[:, 1, 1]
+    well = det > 1e-6 * np.maximum(tr, 1e-12) ** 2
+    out = fallback.copy()
+    if well.any():
+        out[well] = np.linalg.solve(A[well], rhs[well][..., None])[..., 0]
+    return out

@@ -1,0 +1,1 @@
+"""What happens to one request: preprocess, detect, crop, pose, solve."""

@@ -1,0 +1,229 @@
+"""The five pose-model kinds: how each one's outputs become a pose (a registry, not an elif chain).
+
+Each kind is a function ``solve(outputs, ctx) -> Solution`` where ``outputs`` are one crop's model
+outputs with the batch and class axes already taken away, and ``ctx`` holds what the crop came
+from. Confidences here are the pose's own (0..1); the pipeline multiplies in the detection score.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from service.errors import DegenerateInput, InferenceError
+from service.geometry.densepose import average_poses, select_best_pose
+from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
+from service.geometry.rigid import fit_rigid_ransac
+from service.geometry.voting import vote_keypoints
+from service.pipeline.preprocess import CropWindow
+from service.store.manifest import SolverSettings
+from service.store.objects import ObjectModel
+
+
+@dataclass(frozen=True)
+class CropContext:
+    """One detection as the solvers see it."""
+
+    window: CropWindow
+    obj: ObjectModel
+    K: np.ndarray  # (3, 3)
+    solver: SolverSettings
+    input_size: int  # S: side of the network input (and of dense maps)
+    depth_mm: np.ndarray | None = None  # (H, W) float32, 0 = invalid
+    pts_centred_m: np.ndarray | None = None  # (N, 3) the points given to the model, minus c
+    centroid_m: np.ndarray | None = None  # (3,) c, camera frame
+
+
+@dataclass(frozen=True)
+class Solution:
+    R_cam_from_obj: np.ndarray  # (3, 3)
+    t_cam_from_obj_mm: np.ndarray  # (3,)
+    confidence: float
+    method: str
+    inliers: int
+    reprojection_error_px: float | None = None
+    fit_rmse_mm: float | None = None
+    size_m: tuple[float, float, float] | None = None
+
+
+SolveFn = Callable[[dict[str, np.ndarray], CropContext], Solution]
+
+
+def _get(outputs: dict[str, np.ndarray], name: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    """One output with its shape checked (None = any size)."""
+    a = outputs.get(name)
+    if a is None:
+        raise InferenceError(f"the pose model returned no output {name!r}")
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
+    ):
+        raise InferenceError(f"pose output {name!r} has shape {list(a.shape)}, expected {shape}")
+    if not np.all(np.isfinite(a)):
+        raise InferenceError(f"pose output {name!r} holds NaN or Inf")
+    return a
+
+
+def _clip01(x: float) -> float:
+    return float(min(max(x, 0.0), 1.0))
+
+
+def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    k = len(ctx.obj.keypoints_mm)
+    kp = _get(outputs, "keypoints", (k, 2))
+    conf = np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
+    uv_px = ctx.window.to_image_px(kp)
+    res = solve_pnp_ransac(
+        ctx.obj.keypoints_mm,
+        uv_px,
+        ctx.K,
+        weights=np.maximum(conf, 1e-3),
+        reprojection_px=ctx.solver.pnp_reprojection_px,
+        iterations=ctx.solver.ransac_iterations,
+    )
+    inl = res.inlier_mask
+    confidence = float(conf[inl].mean()) * res.num_inliers / k
+    return Solution(
+        res.R_cam_from_obj,
+        res.t_cam_from_obj_mm,
+        _clip01(confidence),
+        "pnp_ransac_lm",
+        res.num_inliers,
+        reprojection_error_px=res.reprojection_error_px,
+    )
+
+
+def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    k, s = len(ctx.obj.keypoints_mm), ctx.input_size
+    mask_p = _get(outputs, "mask", (s, s))
+    vectors = _get(outputs, "vectors", (2 * k, s, s))
+    mask = mask_p >= 0.5
+    if int(mask.sum()) < ctx.solver.min_mask_pixels:
+        raise DegenerateInput(f"the predicted mask has {int(mask.sum())} pixels", field="mask")
+    vote = vote_keypoints(
+        mask,
+        vectors,
+        hypotheses=ctx.solver.voting_hypotheses,
+        cosine_threshold=ctx.solver.voting_cosine,
+    )
+    px_per_map = ctx.window.side / s
+    uv_px = ctx.window.to_image_px(vote.means_px / s)
+    cov_px2 = vote.covariances_px2 * px_per_map**2
+    res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
+    confidence = float(mask_p[mask].mean()) * float(np.mean(vote.inlier_fraction))
+    return Solution(
+        res.R_cam_from_obj,
+        res.t_cam_from_obj_mm,
+        _clip01(confidence),
+        "voting_uncertainty_pnp",
+        res.num_inliers,
+        reprojection_error_px=res.reprojection_error_px,
+    )
+
+
+def solve_keypoints3d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    if ctx.centroid_m is None:
+        raise DegenerateInput("keypoints3d needs depth points", field="depth")
+    k = len(ctx.obj.keypoints_mm)
+    kp_rel_m = _get(outputs, "keypoints", (k, 3))
+    conf = (
+        np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
+        if "confidence" in outputs
+        else np.ones(k)
+    )
+    kp_cam_mm = (kp_rel_m + ctx.centroid_m) * 1000.0
+    fit = fit_rigid_ransac(
+        ctx.obj.keypoints_mm,
+        kp_cam_mm,
+        inlier_threshold=ctx.solver.kabsch_inlier_mm,
+        iterations=ctx.solver.ransac_iterations,
+        weights=np.maximum(conf, 1e-3),
+    )
+    confidence = float(conf[fit.inlier_mask].mean()) * fit.num_inliers / k
+    return Solution(
+        fit.R,
+        fit.t,
+        _clip01(confidence),
+        "kabsch_ransac",
+        fit.num_inliers,
+        fit_rmse_mm=fit.rmse,
+    )
+
+
+def solve_densepose(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    if ctx.pts_centred_m is None or ctx.centroid_m is None:
+        raise DegenerateInput("densepose needs depth points", field="depth")
+    n = len(ctx.pts_centred_m)
+    quats = _get(outputs, "rotation", (n, 4))
+    offsets_m = _get(outputs, "translation", (n, 3))
+    conf = _get(outputs, "confidence", (n,))
+    t_cam_m = ctx.pts_centred_m + offsets_m + ctx.centroid_m
+    if ctx.solver.densepose_mode == "average":
+        res = average_poses(quats, t_cam_m, conf)
+        method = "densepose_weighted_average"
+    else:
+        res = select_best_pose(quats, t_cam_m, conf)
+        method = "densepose_best_point"
+    return Solution(
+        res.R,
+        np.asarray(res.t, dtype=np.float64) * 1000.0,
+        _clip01(float(res.confidence)),
+        method,
+        n,
+    )
+
+
+def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    if ctx.depth_mm is None:
+        raise DegenerateInput("nocs needs a depth image", field="depth")
+    s = ctx.input_size
+    nocs = _get(outputs, "nocs", (3, s, s))
+    mask_p = _get(outputs, "mask", (s, s))
+    rows, cols = np.nonzero(mask_p >= 0.5)
+    # map pixel (row i, col j) sits at image (x0 + j*side/S, y0 + i*side/S)
+    u = ctx.window.x0 + cols * (ctx.window.side / s)
+    v = ctx.window.y0 + rows * (ctx.window.side / s)
+    h, w = ctx.depth_mm.shape
+    ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    z_mm = np.zeros(len(u))
+    z_mm[inside] = ctx.depth_mm[vi[inside], ui[inside]]
+    ok = inside & (z_mm > 0) & np.isfinite(z_mm)
+    if int(ok.sum()) < ctx.solver.min_mask_pixels:
+        raise DegenerateInput(f"only {int(ok.sum())} mask pixels have valid depth", field="depth")
+    fx, fy, cx, cy = ctx.K[0, 0], ctx.K[1, 1], ctx.K[0, 2], ctx.K[1, 2]
+    z = z_mm[ok]
+    dst_mm = np.stack([(u[ok] - cx) * z / fx, (v[ok] - cy) * z / fy, z], axis=1)
+    src_nocs = nocs[:, rows[ok], cols[ok]].T - 0.5  # centred, unit box diagonal
+    fit = fit_rigid_ransac(
+        src_nocs,
+        dst_mm,
+        inlier_threshold=ctx.solver.nocs_inlier_m * 1000.0,
+        iterations=ctx.solver.ransac_iterations,
+        with_scale=True,
+    )
+    inl = fit.inlier_mask
+    # NOCS (Wang et al. 2019): the box is symmetric about the NOCS centre
+    extent = 2.0 * np.abs(src_nocs[inl]).max(axis=0)
+    size_m = tuple(float(x) for x in extent * fit.scale / 1000.0)
+    confidence = float(mask_p[rows[ok], cols[ok]].mean()) * fit.num_inliers / len(z)
+    return Solution(
+        fit.R,
+        fit.t,
+        _clip01(confidence),
+        "umeyama_ransac",
+        fit.num_inliers,
+        fit_rmse_mm=fit.rmse,
+        size_m=(size_m[0], size_m[1], size_m[2]),
+    )
+
+
+SOLVERS: dict[str, SolveFn] = {
+    "keypoints2d": solve_keypoints2d,
+    "vectorfield": solve_vectorfield,
+    "keypoints3d": solve_keypoints3d,
+    "densepose": solve_densepose,
+    "nocs": solve_nocs,
+}

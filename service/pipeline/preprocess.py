@@ -1,0 +1,113 @@
+"""Image -> network-input tensors: letterboxing for the detector, square crops for pose models.
+
+The conventions here are the model contracts (docs/model-contracts.md); test fixtures and training
+code import them so that all sides agree to the pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+LETTERBOX_FILL = 114
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    """Maps image pixels to network-input pixels: ``x_in = x_img * scale + pad_x``."""
+
+    scale: float
+    pad_x: float
+    pad_y: float
+
+    def to_image_xyxy(self, boxes_in: np.ndarray) -> np.ndarray:
+        """(N, 4) boxes in network-input pixels -> (N, 4) boxes in image pixels."""
+        out = boxes_in.astype(np.float64).copy()
+        out[:, [0, 2]] = (out[:, [0, 2]] - self.pad_x) / self.scale
+        out[:, [1, 3]] = (out[:, [1, 3]] - self.pad_y) / self.scale
+        return out
+
+
+def letterbox_params(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> Letterbox:
+    """Scale that fits the image inside the input keeping aspect, centred with integer padding."""
+    h, w = image_hw
+    in_h, in_w = input_hw
+    scale = min(in_h / h, in_w / w)
+    new_w, new_h = round(w * scale), round(h * scale)
+    return Letterbox(
+        scale=scale, pad_x=float((in_w - new_w) // 2), pad_y=float((in_h - new_h) // 2)
+    )
+
+
+@dataclass(frozen=True)
+class Normalisation:
+    """Pixel normalisation of a model: ``(pixel * scale - mean) / std`` in ``channel_order``."""
+
+    channel_order: str = "rgb"
+    scale: float = 1.0 / 255.0
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    std: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    def to_chw(self, rgb_hwc_u8: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 RGB -> (3, H, W) float32 normalised."""
+        img = rgb_hwc_u8 if self.channel_order == "rgb" else rgb_hwc_u8[:, :, ::-1]
+        x = img.astype(np.float32) * np.float32(self.scale)
+        x -= np.asarray(self.mean, dtype=np.float32)
+        x /= np.asarray(self.std, dtype=np.float32)
+        return np.ascontiguousarray(x.transpose(2, 0, 1))
+
+
+def letterbox_image(
+    rgb_hwc_u8: np.ndarray, input_hw: tuple[int, int]
+) -> tuple[np.ndarray, Letterbox]:
+    """Resize keeping aspect and pad with grey to ``input_hw``; returns (H_in, W_in, 3) uint8."""
+    lb = letterbox_params(rgb_hwc_u8.shape[:2], input_hw)
+    in_h, in_w = input_hw
+    new_w = round(rgb_hwc_u8.shape[1] * lb.scale)
+    new_h = round(rgb_hwc_u8.shape[0] * lb.scale)
+    out = np.full((in_h, in_w, 3), LETTERBOX_FILL, dtype=np.uint8)
+    resized = cv2.resize(rgb_hwc_u8, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
+    px, py = int(lb.pad_x), int(lb.pad_y)
+    out[py : py + new_h, px : px + new_w] = resized
+    return out, lb
+
+
+@dataclass(frozen=True)
+class CropWindow:
+    """A square window of the image: image pixel ``u = x0 + x_norm * side``."""
+
+    x0: float
+    y0: float
+    side: float
+
+    def to_image_px(self, pts_norm: np.ndarray) -> np.ndarray:
+        """(..., 2) crop-normalised coordinates -> image pixels."""
+        return np.asarray(pts_norm, dtype=np.float64) * self.side + np.array([self.x0, self.y0])
+
+    def to_crop_norm(self, uv_px: np.ndarray) -> np.ndarray:
+        """(..., 2) image pixels -> crop-normalised coordinates."""
+        return (np.asarray(uv_px, dtype=np.float64) - np.array([self.x0, self.y0])) / self.side
+
+
+def crop_window(box_xyxy: np.ndarray | tuple[float, ...], padding: float) -> CropWindow:
+    """Square window of side ``padding * max(w, h)`` centred on the box centre."""
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
+    side = max(padding * max(x2 - x1, y2 - y1), 1.0)
+    cx, cy = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
+    return CropWindow(x0=cx - 0.5 * side, y0=cy - 0.5 * side, side=side)
+
+
+def crop_and_resize(rgb_hwc_u8: np.ndarray, window: CropWindow, size: int) -> np.ndarray:
+    """Cut the window (zero outside the image) and resize to ``size x size`` in one warp."""
+    s = size / window.side
+    M = np.array([[s, 0.0, -window.x0 * s], [0.0, s, -window.y0 * s]], dtype=np.float64)
+    return cv2.warpAffine(
+        rgb_hwc_u8,
+        M,
+        (size, size),
+        flags=cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT,
+        borderValue=(0, 0, 0),
+    )

@@ -1,0 +1,299 @@
+"""One request through one pipeline: preprocess -> detect -> crop -> pose -> solve -> refine."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service.batching.worker import BatchWorker, ItemTiming
+from service.errors import DepthError, GeometryError, InputError
+from service.geometry.backproject import backproject_depth, sample_points
+from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
+from service.pipeline.detector import Detections
+from service.pipeline.kinds import SOLVERS, CropContext, Solution
+from service.pipeline.models import DetectorJob, PoseJob
+from service.pipeline.preprocess import (
+    Normalisation,
+    crop_and_resize,
+    crop_window,
+    letterbox_image,
+)
+from service.pipeline.refine import refine_with_depth
+from service.store.contracts import CONTRACTS
+from service.store.loader import LoadedModel
+from service.store.manifest import ModelManifest, PipelineManifest
+from service.store.objects import ObjectSet
+
+log = logging.getLogger("sextant.pipeline")
+
+MIN_DEPTH_POINTS = 10
+ICP_MAX_OBSERVED = 3000
+
+
+@dataclass(frozen=True)
+class PoseQuery:
+    """A decoded request: image, intrinsics, options, and its deadline (``time.monotonic``)."""
+
+    rgb: np.ndarray  # (H, W, 3) uint8 RGB
+    K: np.ndarray  # (3, 3)
+    deadline: float
+    depth_mm: np.ndarray | None = None  # (H, W) float32 millimetres, 0 = invalid
+    objects: frozenset[int] | None = None
+    min_confidence: float = 0.0
+    max_detections: int = 50
+    refine: str = "none"
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    method: str
+    inliers: int
+    reprojection_error_px: float | None
+    fit_rmse_mm: float | None
+    refined: bool
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    object_id: int
+    object_name: str
+    confidence: float
+    detection_score: float
+    bbox_xyxy: tuple[float, float, float, float]
+    R_cam_from_obj: np.ndarray
+    t_cam_from_obj_m: np.ndarray
+    quaternion_xyzw: np.ndarray
+    cuboid_px: np.ndarray  # (9, 2)
+    size_m: tuple[float, float, float] | None
+    solver: SolverInfo
+
+
+@dataclass
+class PipelineResult:
+    poses: list[PoseEstimate]
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    batch_detector: int = 0
+    batch_pose: list[int] = field(default_factory=list)
+
+
+def _normalisation(m: ModelManifest) -> Normalisation:
+    p = m.preprocess
+    return Normalisation(channel_order=p.channel_order, scale=p.scale, mean=p.mean, std=p.std)
+
+
+@dataclass(frozen=True)
+class _Crop:
+    ctx: CropContext
+    job: PoseJob
+    object_id: int
+    box: tuple[float, float, float, float]
+    score: float
+    observed_mm: np.ndarray | None
+
+
+class PosePipeline:
+    """A detector, a pose model and an object set, served through their batching workers."""
+
+    def __init__(
+        self,
+        manifest: PipelineManifest,
+        detector: LoadedModel,
+        pose_model: LoadedModel,
+        objects: ObjectSet,
+        detector_worker: BatchWorker[DetectorJob, Detections],
+        pose_worker: BatchWorker[PoseJob, dict[str, np.ndarray]],
+    ) -> None:
+        self.manifest = manifest
+        self.detector = detector
+        self.pose_model = pose_model
+        self.objects = objects
+        self.detector_worker = detector_worker
+        self.pose_worker = pose_worker
+        self.kind = pose_model.manifest.kind
+        self.needs_depth = CONTRACTS[self.kind].needs_depth
+        self._solve = SOLVERS[self.kind]
+        self._det_norm = _normalisation(detector.manifest)
+        self._pose_norm = _normalisation(pose_model.manifest)
+
+    @property
+    def name(self) -> str:
+        return self.manifest.name
+
+    # -- stage 1: the detector -------------------------------------------------------------
+    def _detector_job(self, rgb: np.ndarray) -> DetectorJob:
+        input_hw = self.detector.manifest.preprocess.input_size
+        boxed, lb = letterbox_image(rgb, input_hw)
+        return DetectorJob(self._det_norm.to_chw(boxed), lb, (rgb.shape[0], rgb.shape[1]))
+
+    # -- stage 2: crops for the pose model ---------------------------------------------------
+    def _crops(self, q: PoseQuery, det: Detections) -> list[_Crop]:
+        pm = self.pose_model.manifest
+        pre = pm.preprocess
+        size = pre.input_size[0]
+        det_classes = self.detector.manifest.classes
+        crops: list[_Crop] = []
+        for i in np.argsort(-det.scores, kind="stable"):
+            if len(crops) >= q.max_detections:
+                break
+            oid = det_classes[int(det.class_idx[i])]
+            if (q.objects is not None and oid not in q.objects) or oid not in pm.classes:
+                continue
+            score = float(det.scores[i])
+            if score < q.min_confidence:
+                continue
+            box = tuple(float(v) for v in det.boxes_xyxy[i])
+            window = crop_window(box, pre.crop_padding)
+            image = self._pose_norm.to_chw(crop_and_resize(q.rgb, window, size))
+            pts_centred = centroid = observed_mm = None
+            if q.depth_mm is not None and (self.needs_depth or q.refine == "icp"):
+                pts_m = backproject_depth(q.depth_mm, q.K, 1.0, box_xyxy=np.asarray(box))
+                if len(pts_m) < MIN_DEPTH_POINTS:
+                    log.debug("detection of object %d has %d depth points", oid, len(pts_m))
+                    if self.needs_depth:
+                        continue
+                else:
+                    if pre.num_points > 0:
+                        sampled = sample_points(pts_m, pre.num_points, seed=0).astype(np.float64)
+                        centroid = sampled.mean(axis=0)
+                        pts_centred = (sampled - centroid).astype(np.float32)
+                    if q.refine == "icp":
+                        keep = sample_points(pts_m, min(len(pts_m), ICP_MAX_OBSERVED), seed=1)
+                        observed_mm = keep.astype(np.float64) * 1000.0
+            ctx = CropContext(
+                window=window,
+                obj=self.objects.objects[oid],
+                K=q.K,
+                solver=self.manifest.solver,
+                input_size=size,
+                depth_mm=q.depth_mm,
+                pts_centred_m=pts_centred,
+                centroid_m=centroid,
+            )
+            row = pm.classes.index(oid)
+            job = PoseJob(image=image, points=pts_centred, class_row=row)
+            crops.append(_Crop(ctx, job, oid, box, score, observed_mm))  # type: ignore[arg-type]
+        return crops
+
+    # -- stage 3: geometry --------------------------------------------------------------------
+    def _solve_all(
+        self, crops: list[_Crop], outputs: list[dict[str, np.ndarray]], q: PoseQuery
+    ) -> tuple[list[PoseEstimate], float, float]:
+        poses: list[PoseEstimate] = []
+        solve_s = refine_s = 0.0
+        for crop, out in zip(crops, outputs, strict=True):
+            t0 = time.perf_counter()
+            try:
+                sol = self._solve(out, crop.ctx)
+            except GeometryError as exc:
+                log.debug("no pose for object %d: %s", crop.object_id, exc)
+                solve_s += time.perf_counter() - t0
+                continue
+            solve_s += time.perf_counter() - t0
+            refined = False
+            R, t_mm, rmse = sol.R_cam_from_obj, sol.t_cam_from_obj_mm, sol.fit_rmse_mm
+            obj = crop.ctx.obj
+            if q.refine == "icp" and crop.observed_mm is not None and obj.pts_obj_mm is not None:
+                t1 = time.perf_counter()
+                try:
+                    ref = refine_with_depth(
+                        obj.pts_obj_mm.astype(np.float64),
+                        crop.observed_mm,
+                        R,
+                        t_mm,
+                        max_distance_mm=self.manifest.solver.icp_max_distance_mm,
+                        iterations=self.manifest.solver.icp_iterations,
+                    )
+                    R, t_mm, rmse, refined = (
+                        ref.R_cam_from_obj,
+                        ref.t_cam_from_obj_mm,
+                        ref.fit_rmse_mm,
+                        True,
+                    )
+                except GeometryError as exc:
+                    log.debug("ICP skipped for object %d: %s", crop.object_id, exc)
+                refine_s += time.perf_counter() - t1
+            confidence = crop.score * sol.confidence
+            if confidence < q.min_confidence:
+                continue
+            poses.append(self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K))
+        return poses, solve_s * 1000.0, refine_s * 1000.0
+
+    def _estimate(
+        self,
+        crop: _Crop,
+        sol: Solution,
+        R: np.ndarray,
+        t_mm: np.ndarray,
+        rmse: float | None,
+        refined: bool,
+        confidence: float,
+        K: np.ndarray,
+    ) -> PoseEstimate:
+        obj = crop.ctx.obj
+        cuboid = project_points(box_keypoints_mm(obj.box_mm), R, t_mm, K)
+        return PoseEstimate(
+            object_id=obj.id,
+            object_name=obj.name,
+            confidence=float(confidence),
+            detection_score=crop.score,
+            bbox_xyxy=crop.box,
+            R_cam_from_obj=R,
+            t_cam_from_obj_m=np.asarray(t_mm, dtype=np.float64) / 1000.0,
+            quaternion_xyzw=quat_xyzw_from_matrix(R),
+            cuboid_px=cuboid,
+            size_m=sol.size_m,
+            solver=SolverInfo(
+                method=sol.method + ("+icp" if refined else ""),
+                inliers=sol.inliers,
+                reprojection_error_px=sol.reprojection_error_px,
+                fit_rmse_mm=rmse,
+                refined=refined,
+            ),
+        )
+
+    # -- the whole request ------------------------------------------------------------------
+    async def estimate(self, q: PoseQuery) -> PipelineResult:
+        if self.needs_depth and q.depth_mm is None:
+            raise DepthError(
+                f"pipeline {self.name!r} ({self.kind}) needs a depth image", field="depth"
+            )
+        if q.refine == "icp" and q.depth_mm is None:
+            raise DepthError("refine=icp needs a depth image", field="depth")
+        if q.refine not in ("none", "icp"):
+            raise InputError(f"refine must be 'none' or 'icp', got {q.refine!r}", field="refine")
+        t_pre = time.perf_counter()
+        job = await asyncio.to_thread(self._detector_job, q.rgb)
+        pre_ms = (time.perf_counter() - t_pre) * 1000.0
+        det, det_t = await self.detector_worker.submit(job, deadline=q.deadline)
+        t_crop = time.perf_counter()
+        crops = await asyncio.to_thread(self._crops, q, det)
+        crop_ms = (time.perf_counter() - t_crop) * 1000.0
+        pose_results: list[tuple[dict[str, np.ndarray], ItemTiming]] = []
+        if crops:
+            pose_results = await self.pose_worker.submit_many(
+                [c.job for c in crops], deadline=q.deadline
+            )
+        outputs = [r for r, _ in pose_results]
+        poses, solve_ms, refine_ms = await asyncio.to_thread(self._solve_all, crops, outputs, q)
+        pose_timings = [t for _, t in pose_results]
+        calls: dict[int, ItemTiming] = {}
+        for t in pose_timings:
+            calls.setdefault(t.batch_id, t)
+        return PipelineResult(
+            poses=poses,
+            timings_ms={
+                "preprocess": pre_ms + crop_ms,
+                "queue_wait": det_t.queue_wait_ms
+                + max((t.queue_wait_ms for t in pose_timings), default=0.0),
+                "detect": det_t.compute_ms,
+                "pose": sum(t.compute_ms for t in calls.values()),
+                "solve": solve_ms,
+                "refine": refine_ms,
+            },
+            batch_detector=det_t.batch_size,
+            batch_pose=[t.batch_size for t in calls.values()],
+        )

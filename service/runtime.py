@@ -1,0 +1,136 @@
+"""The running service's model side: the store, one batching worker per model, the pipelines.
+
+Built once at start-up from the settings and passed to the API; ``start`` warms every model at
+each batch size it will be called with, after which ``ready`` is true.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from service.batching.worker import BatchObserver, BatchWorker
+from service.errors import UnknownPipeline
+from service.pipeline.models import DetectorBatch, PoseBatch
+from service.pipeline.runner import PosePipeline
+from service.settings import Settings
+from service.store.loader import (
+    LoadedModel,
+    SessionFactory,
+    Store,
+    load_store,
+    onnx_session_factory,
+)
+from service.store.manifest import Batching
+
+log = logging.getLogger("sextant.runtime")
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    max_batch_size: int
+    max_delay_ms: float
+    queue_size: int
+
+
+def batch_config(model: LoadedModel, settings: Settings) -> BatchConfig:
+    """The manifest's batching, overridden by the global and then the per-model settings."""
+    b: Batching = model.manifest.batching
+    s = settings.batching
+    cfg: dict[str, Any] = {
+        "max_batch_size": s.max_batch_size or b.max_batch_size,
+        "max_delay_ms": s.max_delay_ms if s.max_delay_ms is not None else b.max_delay_ms,
+        "queue_size": s.queue_size or b.queue_size,
+    }
+    for key, value in s.per_model.get(model.manifest.name, {}).items():
+        if key not in cfg:
+            raise ValueError(f"batching.per_model.{model.manifest.name}: unknown knob {key!r}")
+        cfg[key] = type(cfg[key])(value)
+    return BatchConfig(**cfg)
+
+
+class Runtime:
+    def __init__(
+        self,
+        settings: Settings,
+        *,
+        session_factory: SessionFactory | None = None,
+        observer: BatchObserver | None = None,
+        store: Store | None = None,
+    ) -> None:
+        self.settings = settings
+        factory = session_factory or onnx_session_factory(
+            settings.onnx.intra_op_threads, settings.onnx.inter_op_threads
+        )
+        self.store = store or load_store(
+            settings.store, factory, default_pipeline=settings.default_pipeline
+        )
+        self.workers: dict[str, BatchWorker[Any, Any]] = {}
+        self.batch_configs: dict[str, BatchConfig] = {}
+        self._batchers: dict[str, DetectorBatch | PoseBatch] = {}
+        for name, model in self.store.models.items():
+            cfg = batch_config(model, settings)
+            batcher = (
+                DetectorBatch(model) if model.manifest.role == "detector" else PoseBatch(model)
+            )
+            self._batchers[name] = batcher
+            self.batch_configs[name] = cfg
+            self.workers[name] = BatchWorker(
+                name,
+                batcher,
+                max_batch_size=cfg.max_batch_size,
+                max_delay_ms=cfg.max_delay_ms,
+                queue_size=cfg.queue_size,
+                observer=observer,
+                call_timeout_s=settings.limits.max_timeout_ms / 1000.0,
+            )
+        self.pipelines: dict[str, PosePipeline] = {}
+        for name, p in self.store.pipelines.items():
+            self.pipelines[name] = PosePipeline(
+                p,
+                self.store.models[p.detector],
+                self.store.models[p.pose_model],
+                self.store.object_sets[p.object_set],
+                self.workers[p.detector],
+                self.workers[p.pose_model],
+            )
+        self.ready = False
+        self.warmup_s = 0.0
+
+    def pipeline(self, name: str | None) -> PosePipeline:
+        key = name or self.store.default_pipeline
+        p = self.pipelines.get(key)
+        if p is None:
+            raise UnknownPipeline(
+                f"no pipeline {key!r}; available: {', '.join(sorted(self.pipelines))}",
+                field="pipeline",
+            )
+        return p
+
+    def warm_up(self) -> None:
+        """One call per model at each batch size 1..max_batch_size."""
+        for name, batcher in self._batchers.items():
+            job = batcher.warmup_job()
+            for size in range(1, self.batch_configs[name].max_batch_size + 1):
+                results = self.workers[name].run_now([job] * size)  # type: ignore[list-item]
+                errors = [r for r in results if isinstance(r, Exception)]
+                if errors and not isinstance(batcher, DetectorBatch):
+                    raise errors[0]
+
+    async def start(self) -> None:
+        for w in self.workers.values():
+            await w.start()
+        t0 = time.monotonic()
+        if self.settings.batching.warmup:
+            await asyncio.to_thread(self.warm_up)
+        self.warmup_s = time.monotonic() - t0
+        self.ready = True
+        log.info("models warmed up in %.2f s", self.warmup_s)
+
+    async def stop(self) -> None:
+        self.ready = False
+        for w in self.workers.values():
+            await w.stop()

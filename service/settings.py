@@ -1,0 +1,115 @@
+"""Typed settings: one object with a section per component, built at start-up and passed in.
+
+Sources, highest priority first: keyword arguments (the CLI's flags), environment variables
+(``SEXTANT_`` prefix, ``__`` between section and field, e.g. ``SEXTANT_LIMITS__MAX_PIXELS``), a
+TOML or JSON config file named by ``SEXTANT_CONFIG`` (or ``--config``), then the defaults below.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from service.cpus import available_cpus
+
+
+class OnnxSettings(BaseModel):
+    intra_op_threads: int = Field(default_factory=available_cpus, ge=1)
+    inter_op_threads: int = Field(default=1, ge=1)
+
+
+class BatchingSettings(BaseModel):
+    """Batching knobs; ``per_model`` overrides a model manifest's ``batching`` by model name."""
+
+    max_batch_size: int | None = Field(default=None, ge=1)
+    max_delay_ms: float | None = Field(default=None, ge=0)
+    queue_size: int | None = Field(default=None, ge=1)
+    per_model: dict[str, dict[str, float]] = Field(default_factory=dict)
+    warmup: bool = True
+
+
+class LimitSettings(BaseModel):
+    max_request_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
+    max_pixels: int = Field(default=4096 * 4096, ge=1)
+    max_detections: int = Field(default=50, ge=1)
+    default_timeout_ms: int = Field(default=10_000, ge=1)
+    max_timeout_ms: int = Field(default=60_000, ge=1)
+
+
+class FetchSettings(BaseModel):
+    connect_timeout_s: float = Field(default=3.0, gt=0)
+    read_timeout_s: float = Field(default=10.0, gt=0)
+    max_bytes: int = Field(default=20 * 1024 * 1024, ge=1)
+    max_redirects: int = Field(default=3, ge=0)
+    allow_hosts: list[str] = Field(default_factory=list)
+    allow_networks: list[str] = Field(default_factory=list)
+
+
+class AuthSettings(BaseModel):
+    api_keys: list[str] = Field(default_factory=list)
+    api_keys_file: Path | None = None
+    protect_metrics: bool = False
+
+    def keys(self) -> list[str]:
+        keys = [k for k in self.api_keys if k]
+        if self.api_keys_file is not None:
+            text = self.api_keys_file.read_text(encoding="utf-8")
+            keys += [
+                ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith("#")
+            ]
+        return keys
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(
+        env_prefix="SEXTANT_", env_nested_delimiter="__", extra="forbid"
+    )
+
+    host: str = "127.0.0.1"
+    port: int = Field(default=8080, ge=0, le=65535)
+    store: Path = Path("model_store")
+    default_pipeline: str | None = None
+    log_level: str = "info"
+    cors_origins: list[str] = Field(default_factory=list)
+    shutdown_grace_s: float = Field(default=10.0, ge=0)
+    onnx: OnnxSettings = Field(default_factory=OnnxSettings)
+    batching: BatchingSettings = Field(default_factory=BatchingSettings)
+    limits: LimitSettings = Field(default_factory=LimitSettings)
+    fetch: FetchSettings = Field(default_factory=FetchSettings)
+    auth: AuthSettings = Field(default_factory=AuthSettings)
+
+
+def _read_config_file(path: Path) -> dict[str, Any]:
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".json":
+        data = json.loads(text)
+    else:
+        data = tomllib.loads(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: the config file must hold a table/object")
+    return data
+
+
+def load_settings(config_file: Path | None = None, **overrides: Any) -> Settings:
+    """Build the settings: overrides > env > config file > defaults."""
+    path = config_file or (Path(p) if (p := os.environ.get("SEXTANT_CONFIG")) else None)
+    file_values = _read_config_file(path) if path is not None else {}
+    env_values = Settings().model_dump(exclude_unset=True)
+    merged = _deep_merge(_deep_merge(file_values, env_values), overrides)
+    return Settings.model_validate(merged) if merged else Settings()
+
+
+def _deep_merge(base: dict[str, Any], top: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in top.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out

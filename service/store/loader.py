@@ -1,0 +1,164 @@
+"""Load and validate a whole store at start-up; every error names the file and the field."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from service.errors import ManifestError, StoreError
+from service.store.contracts import check_contract, keypoint_count
+from service.store.manifest import ModelManifest, PipelineManifest, read_manifest
+from service.store.objects import ObjectSet, load_object_set
+from service.store.sessions import GraphTensor, InferenceSession, OnnxSession, check_graph_matches
+
+SessionFactory = Callable[[Path], InferenceSession]
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    manifest: ModelManifest
+    version: int
+    path: Path
+    session: InferenceSession
+
+
+@dataclass(frozen=True)
+class Store:
+    root: Path
+    models: dict[str, LoadedModel]
+    object_sets: dict[str, ObjectSet]
+    pipelines: dict[str, PipelineManifest]
+    default_pipeline: str
+
+
+def onnx_session_factory(intra_op_threads: int, inter_op_threads: int) -> SessionFactory:
+    def make(path: Path) -> InferenceSession:
+        return OnnxSession(
+            path, intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads
+        )
+
+    return make
+
+
+def _pick_version(folder: Path, manifest: ModelManifest, manifest_path: Path) -> int:
+    versions = sorted(int(p.name) for p in folder.iterdir() if p.is_dir() and p.name.isdigit())
+    if manifest.version is not None:
+        if manifest.version not in versions:
+            raise ManifestError(
+                f"version {manifest.version} has no folder {folder / str(manifest.version)}",
+                path=str(manifest_path),
+                field="version",
+            )
+        return manifest.version
+    if not versions:
+        raise ManifestError(
+            f"no numbered version folder holding model.onnx in {folder}", path=str(manifest_path)
+        )
+    return versions[-1]
+
+
+def load_model(folder: Path, session_factory: SessionFactory) -> LoadedModel:
+    manifest_path = folder / "manifest.json"
+    manifest = read_manifest(manifest_path, ModelManifest)
+    if manifest.name != folder.name:
+        raise ManifestError(
+            f"name {manifest.name!r} differs from its folder {folder.name!r}",
+            path=str(manifest_path),
+            field="name",
+        )
+    check_contract(manifest, path=str(manifest_path))
+    version = _pick_version(folder, manifest, manifest_path)
+    model_path = folder / str(version) / "model.onnx"
+    if not model_path.is_file():
+        raise ManifestError(f"missing {model_path}", path=str(manifest_path), field="version")
+    session = session_factory(model_path)
+    graph_in: list[GraphTensor] | None = getattr(session, "inputs", None)
+    graph_out: list[GraphTensor] | None = getattr(session, "outputs", None)
+    if graph_in is not None and graph_out is not None:
+        check_graph_matches(manifest, graph_in, graph_out, path=str(manifest_path))
+    return LoadedModel(manifest=manifest, version=version, path=model_path, session=session)
+
+
+def _check_pipeline(p: PipelineManifest, path: Path, store: dict[str, object]) -> None:
+    models: dict[str, LoadedModel] = store["models"]  # type: ignore[assignment]
+    object_sets: dict[str, ObjectSet] = store["object_sets"]  # type: ignore[assignment]
+    for field, want_role in (("detector", "detector"), ("pose_model", "pose")):
+        name = getattr(p, field)
+        if name not in models:
+            raise ManifestError(f"no model {name!r} in the store", path=str(path), field=field)
+        if models[name].manifest.role != want_role:
+            raise ManifestError(f"{name!r} is not a {want_role}", path=str(path), field=field)
+    if p.object_set not in object_sets:
+        raise ManifestError(
+            f"no object set {p.object_set!r} in the store", path=str(path), field="object_set"
+        )
+    objects = object_sets[p.object_set].objects
+    for field in ("detector", "pose_model"):
+        m = models[getattr(p, field)].manifest
+        unknown = sorted(set(m.classes) - set(objects))
+        if unknown:
+            raise ManifestError(
+                f"model {m.name!r} classes {unknown} are not in object set {p.object_set!r}",
+                path=str(path),
+                field=field,
+            )
+    pose = models[p.pose_model].manifest
+    k = keypoint_count(pose)
+    if k is not None:
+        for oid in pose.classes:
+            have = len(objects[oid].keypoints_mm)
+            if have != k:
+                raise ManifestError(
+                    f"pose model {pose.name!r} predicts {k} keypoints but object {oid} has {have}",
+                    path=str(path),
+                    field="pose_model",
+                )
+
+
+def load_store(
+    root: Path, session_factory: SessionFactory, *, default_pipeline: str | None = None
+) -> Store:
+    """Read every manifest, open every model, cross-check pipelines; raise on the first error."""
+    if not root.is_dir():
+        raise StoreError(f"{root}: model store folder not found")
+    models: dict[str, LoadedModel] = {}
+    for folder in sorted((root / "models").glob("*/")):
+        if folder.is_dir():
+            models[folder.name] = load_model(folder, session_factory)
+    object_sets = {
+        f.name: load_object_set(f) for f in sorted((root / "objects").glob("*/")) if f.is_dir()
+    }
+    pipelines: dict[str, PipelineManifest] = {}
+    parts: dict[str, object] = {"models": models, "object_sets": object_sets}
+    for path in sorted((root / "pipelines").glob("*.json")):
+        p = read_manifest(path, PipelineManifest)
+        if p.name != path.stem:
+            raise ManifestError(
+                f"name {p.name!r} differs from the file name {path.stem!r}",
+                path=str(path),
+                field="name",
+            )
+        _check_pipeline(p, path, parts)
+        pipelines[p.name] = p
+    if not pipelines:
+        raise StoreError(f"{root}: no pipelines in {root / 'pipelines'}")
+    defaults = [p.name for p in pipelines.values() if p.default]
+    if default_pipeline is not None:
+        if default_pipeline not in pipelines:
+            raise StoreError(
+                f"default_pipeline {default_pipeline!r} is not in the store "
+                f"(it has {', '.join(sorted(pipelines))})"
+            )
+        default = default_pipeline
+    elif len(defaults) > 1:
+        raise StoreError(f"{root}: several pipelines say default: {', '.join(defaults)}")
+    else:
+        default = defaults[0] if defaults else sorted(pipelines)[0]
+    return Store(
+        root=root,
+        models=models,
+        object_sets=object_sets,
+        pipelines=pipelines,
+        default_pipeline=default,
+    )

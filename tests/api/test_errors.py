@@ -1,0 +1,234 @@
+"""Every listed error is a problem+json response with the right status; bad input is never 500."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+import time
+from collections.abc import Mapping
+
+import cv2
+import httpx
+import numpy as np
+import pytest
+
+from service.api.app import create_app
+from service.store.loader import onnx_session_factory
+from tests.conftest import make_settings, running_client
+from tests.support.stores import Scenario
+
+
+def form(s: Scenario, *, rgb: bytes | None = None, camera: object = None, depth: bytes | None = None,
+         **fields: str) -> dict:
+    files = {"rgb": ("rgb.png", s.rgb_png if rgb is None else rgb, "image/png")}
+    if depth is not None:
+        files["depth"] = ("depth.png", depth, "image/png")
+    cam = s.camera if camera is None else camera
+    return {"files": files,
+            "data": {"camera": cam if isinstance(cam, str) else json.dumps(cam), **fields}}
+
+
+def assert_problem(r: httpx.Response, status: int, field: str | None = None) -> dict:
+    assert r.status_code == status, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    body = r.json()
+    assert {"type", "title", "status", "detail"} <= set(body)
+    assert body["status"] == status
+    if field is not None:
+        assert body.get("field") == field, body
+    return body
+
+
+async def test_unreadable_image_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", **form(scenario, rgb=b"this is text, not a PNG"))
+    assert_problem(r, 400, "rgb")
+
+
+async def test_truncated_png_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", **form(scenario, rgb=scenario.rgb_png[:200]))
+    assert_problem(r, 400, "rgb")
+
+
+@pytest.mark.parametrize("camera,field", [
+    ({"fx": -1, "fy": 500, "cx": 320, "cy": 240}, "camera.fx"),
+    ({"fx": 500, "fy": 500, "cx": 9000, "cy": 240}, "camera.cx"),
+    ({"fx": 500, "fy": 500, "cx": 320}, "camera"),
+    ("{not json", "camera"),
+])
+async def test_bad_camera_is_400(
+    client: httpx.AsyncClient, scenario: Scenario, camera: object, field: str
+) -> None:
+    r = await client.post("/v1/pose", **form(scenario, camera=camera))
+    assert_problem(r, 400, field)
+
+
+async def test_missing_camera_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", files={"rgb": ("a.png", scenario.rgb_png, "image/png")})
+    assert_problem(r, 400, "camera")
+
+
+async def test_depth_of_another_size_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    small = cv2.imencode(".png", np.full((240, 320), 600, np.uint16))[1].tobytes()
+    r = await client.post("/v1/pose", **form(scenario, depth=small, pipeline="test-keypoints3d"))
+    assert_problem(r, 400, "depth")
+
+
+async def test_jpeg_sent_as_depth_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    jpeg = cv2.imencode(".jpg", np.zeros((480, 640, 3), np.uint8))[1].tobytes()
+    r = await client.post("/v1/pose", **form(scenario, depth=jpeg, pipeline="test-keypoints3d"))
+    assert_problem(r, 400, "depth")
+
+
+async def test_rgbd_pipeline_without_depth_is_400(
+    client: httpx.AsyncClient, scenario: Scenario
+) -> None:
+    r = await client.post("/v1/pose", **form(scenario, pipeline="test-keypoints3d"))
+    assert_problem(r, 400, "depth")
+
+
+async def test_icp_without_depth_is_400(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", **form(scenario, refine="icp"))
+    assert_problem(r, 400, "depth")
+
+
+async def test_unknown_pipeline_is_404(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", **form(scenario, pipeline="nope"))
+    body = assert_problem(r, 404, "pipeline")
+    assert "test-keypoints2d" in body["detail"]
+
+
+async def test_too_large_body_is_413(client_for, scenario: Scenario) -> None:
+    async with client_for(limits={"max_request_bytes": 4096}) as c:
+        r = await c.post("/v1/pose", **form(scenario))
+        assert_problem(r, 413)
+
+
+async def test_too_many_pixels_is_413(client_for, scenario: Scenario) -> None:
+    async with client_for(limits={"max_pixels": 1000}) as c:
+        r = await c.post("/v1/pose", **form(scenario))
+        assert_problem(r, 413, "rgb")
+
+
+async def test_unsupported_media_type_is_415(client: httpx.AsyncClient) -> None:
+    r = await client.post("/v1/pose", content=b"x", headers={"content-type": "text/plain"})
+    assert_problem(r, 415)
+
+
+@pytest.mark.parametrize("fields,field", [
+    ({"min_confidence": "2"}, "min_confidence"),
+    ({"refine": "magic"}, "refine"),
+    ({"max_detections": "0"}, "max_detections"),
+    ({"timeout_ms": "abc"}, "timeout_ms"),
+    ({"colour": "red"}, "colour"),
+])
+async def test_invalid_options(
+    client: httpx.AsyncClient, scenario: Scenario, fields: Mapping[str, str], field: str
+) -> None:
+    r = await client.post("/v1/pose", **form(scenario, **fields))
+    assert 400 <= r.status_code < 500
+    assert_problem(r, r.status_code, field)
+
+
+async def test_json_validation_errors(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", json={"camera": scenario.camera})
+    assert_problem(r, 400, "rgb_url")
+    r = await client.post("/v1/pose", content=b"{", headers={"content-type": "application/json"})
+    assert_problem(r, 400, "body")
+    r = await client.post("/v1/pose", json={"rgb_base64": "!!!", "camera": scenario.camera})
+    assert_problem(r, 400, "rgb_base64")
+
+
+async def test_url_to_loopback_is_refused(client: httpx.AsyncClient, scenario: Scenario) -> None:
+    r = await client.post("/v1/pose", json={"rgb_url": "http://127.0.0.1:9/x.png",
+                                            "camera": scenario.camera})
+    assert_problem(r, 400, "rgb_url")
+
+
+async def test_unknown_route_is_a_problem(client: httpx.AsyncClient) -> None:
+    assert_problem(await client.get("/v2/nothing"), 404)
+    assert_problem(await client.get("/v1/models/nope"), 404)
+
+
+class SlowSession:
+    """Wraps a real session and sleeps first: lets tests fill queues and pass deadlines."""
+
+    def __init__(self, inner, delay_s: float, gate: threading.Event | None = None) -> None:
+        self.inner, self.delay_s, self.gate = inner, delay_s, gate
+        self.inputs, self.outputs = inner.inputs, inner.outputs
+
+    def run(self, feeds):
+        if self.gate is not None:
+            self.gate.wait(5)
+        time.sleep(self.delay_s)
+        return self.inner.run(feeds)
+
+
+def slow_factory(delay_s: float, gate: threading.Event | None = None):
+    real = onnx_session_factory(1, 1)
+    return lambda path: SlowSession(real(path), delay_s, gate)
+
+
+async def test_deadline_is_504(scenario: Scenario) -> None:
+    app = create_app(make_settings(scenario.store, batching={"warmup": False}),
+                     session_factory=slow_factory(0.3))
+    async with running_client(app) as c:
+        r = await c.post("/v1/pose", **form(scenario, timeout_ms="100"))
+        assert_problem(r, 504)
+
+
+async def test_full_queue_is_503_with_retry_after(scenario: Scenario) -> None:
+    gate = threading.Event()
+    app = create_app(
+        make_settings(scenario.store, batching={"warmup": False, "queue_size": 1,
+                                                "max_batch_size": 1}),
+        session_factory=slow_factory(0.0, gate),
+    )
+    async with running_client(app) as c:
+        tasks = [asyncio.ensure_future(c.post("/v1/pose", **form(scenario))) for _ in range(4)]
+        await asyncio.sleep(0.5)
+        gate.set()
+        rs = await asyncio.gather(*tasks)
+    statuses = sorted(r.status_code for r in rs)
+    assert 503 in statuses and 200 in statuses
+    r503 = next(r for r in rs if r.status_code == 503)
+    assert_problem(r503, 503)
+    assert int(r503.headers["retry-after"]) >= 1
+
+
+class BrokenSession:
+    def __init__(self, inner, mode: str) -> None:
+        self.inner, self.mode = inner, mode
+        self.inputs, self.outputs = inner.inputs, inner.outputs
+
+    def run(self, feeds):
+        out = self.inner.run(feeds)
+        if self.mode == "raise":
+            raise RuntimeError("the GPU fell off")
+        return {k: v[..., :1] for k, v in out.items()}  # wrong shapes
+
+
+@pytest.mark.parametrize("mode", ["raise", "shape"])
+async def test_a_failing_pose_model_is_500_and_the_service_recovers(
+    scenario: Scenario, mode: str
+) -> None:
+    real = onnx_session_factory(1, 1)
+    broken = {"on": True}
+
+    def factory(path):
+        s = real(path)
+        if "pose-keypoints2d" in str(path):
+            b = BrokenSession(s, mode)
+            orig = b.run
+            b.run = lambda feeds: orig(feeds) if broken["on"] else s.run(feeds)  # type: ignore
+            return b
+        return s
+
+    app = create_app(make_settings(scenario.store, batching={"warmup": False}),
+                     session_factory=factory)
+    async with running_client(app) as c:
+        r = await c.post("/v1/pose", **form(scenario))
+        assert_problem(r, 500)
+        broken["on"] = False
+        r = await c.post("/v1/pose", **form(scenario))
+        assert r.status_code == 200

@@ -1,0 +1,190 @@
+"""The batching worker: batch formation, per-item failure, deadlines, overload, hangs, cancellation."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import pytest
+
+from service.batching.worker import BatchWorker
+from service.errors import DeadlineExceeded, InferenceError, Overloaded
+
+
+def far() -> float:
+    return time.monotonic() + 10.0
+
+
+def doubling(calls: list[list[int]]):
+    def run(batch: list[int]) -> list[int | Exception]:
+        calls.append(list(batch))
+        return [x * 2 if x >= 0 else ValueError(f"bad item {x}") for x in batch]
+
+    return run
+
+
+async def started(worker: BatchWorker) -> BatchWorker:
+    await worker.start()
+    return worker
+
+
+async def test_concurrent_items_share_one_call_up_to_max_batch_size() -> None:
+    calls: list[list[int]] = []
+    w = await started(BatchWorker("m", doubling(calls), max_batch_size=4, max_delay_ms=50,
+                                  queue_size=64))
+    try:
+        results = await asyncio.gather(*(w.submit(i, deadline=far()) for i in range(10)))
+    finally:
+        await w.stop()
+    assert [r for r, _ in results] == [2 * i for i in range(10)]
+    assert all(len(c) <= 4 for c in calls)
+    assert sum(len(c) for c in calls) == 10
+    assert len(calls) == 3  # 4 + 4 + 2
+    assert {t.batch_size for _, t in results} == {4, 2}
+
+
+async def test_a_lone_item_waits_at_most_max_delay() -> None:
+    calls: list[list[int]] = []
+    w = await started(BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=5,
+                                  queue_size=8))
+    try:
+        (r, timing) = await w.submit(3, deadline=far())
+    finally:
+        await w.stop()
+    assert r == 6 and timing.batch_size == 1 and calls == [[3]]
+
+
+async def test_a_bad_item_fails_alone() -> None:
+    calls: list[list[int]] = []
+    w = await started(BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=20,
+                                  queue_size=8))
+    try:
+        results = await asyncio.gather(
+            w.submit(1, deadline=far()), w.submit(-1, deadline=far()), w.submit(2, deadline=far()),
+            return_exceptions=True,
+        )
+    finally:
+        await w.stop()
+    assert results[0][0] == 2 and results[2][0] == 4
+    assert isinstance(results[1], ValueError)
+    assert len(calls) == 1
+
+
+async def test_a_raising_model_fails_its_batch_and_the_worker_goes_on() -> None:
+    state = {"n": 0}
+
+    def flaky(batch: list[int]) -> list[int]:
+        state["n"] += 1
+        if state["n"] == 1:
+            raise RuntimeError("boom")
+        return batch
+
+    w = await started(BatchWorker("m", flaky, max_batch_size=2, max_delay_ms=1, queue_size=8))
+    try:
+        with pytest.raises(InferenceError, match="boom"):
+            await w.submit(1, deadline=far())
+        assert (await w.submit(5, deadline=far()))[0] == 5
+    finally:
+        await w.stop()
+
+
+async def test_wrong_result_count_is_an_inference_error() -> None:
+    w = await started(BatchWorker("m", lambda b: [], max_batch_size=2, max_delay_ms=1,
+                                  queue_size=8))
+    try:
+        with pytest.raises(InferenceError, match="returned 0 results"):
+            await w.submit(1, deadline=far())
+    finally:
+        await w.stop()
+
+
+async def test_full_queue_is_overloaded_with_retry_after() -> None:
+    gate = threading.Event()
+
+    def blocked(batch: list[int]) -> list[int]:
+        gate.wait(5)
+        return batch
+
+    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=2))
+    try:
+        first = asyncio.ensure_future(w.submit(0, deadline=far()))
+        await asyncio.sleep(0.05)  # the worker took item 0 and is blocked on it
+        queued = [asyncio.ensure_future(w.submit(i, deadline=far())) for i in (1, 2)]
+        await asyncio.sleep(0.01)
+        with pytest.raises(Overloaded) as info:
+            await w.submit(3, deadline=far())
+        assert info.value.retry_after_s >= 1
+        gate.set()
+        assert [r for r, _ in await asyncio.gather(first, *queued)] == [0, 1, 2]
+    finally:
+        gate.set()
+        await w.stop()
+
+
+async def test_expired_items_are_dropped_before_they_run() -> None:
+    gate = threading.Event()
+    ran: list[list[int]] = []
+
+    def blocked(batch: list[int]) -> list[int]:
+        ran.append(list(batch))
+        gate.wait(5)
+        return batch
+
+    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
+    try:
+        first = asyncio.ensure_future(w.submit(0, deadline=far()))
+        await asyncio.sleep(0.05)
+        with pytest.raises(DeadlineExceeded):
+            await w.submit(1, deadline=time.monotonic() + 0.05)
+        gate.set()
+        await first
+        await asyncio.sleep(0.05)
+    finally:
+        gate.set()
+        await w.stop()
+    assert ran == [[0]]  # item 1 never reached the model
+
+
+async def test_cancelled_callers_have_their_items_dropped() -> None:
+    gate = threading.Event()
+    ran: list[list[int]] = []
+
+    def blocked(batch: list[int]) -> list[int]:
+        ran.append(list(batch))
+        gate.wait(5)
+        return batch
+
+    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
+    try:
+        first = asyncio.ensure_future(w.submit(0, deadline=far()))
+        await asyncio.sleep(0.05)
+        gone = asyncio.ensure_future(w.submit(1, deadline=far()))
+        await asyncio.sleep(0.01)
+        gone.cancel()  # the client disconnected
+        gate.set()
+        await first
+        await asyncio.sleep(0.05)
+    finally:
+        gate.set()
+        await w.stop()
+    assert ran == [[0]]
+
+
+async def test_a_hung_model_times_out_and_the_worker_recovers() -> None:
+    release = threading.Event()
+
+    def maybe_hang(batch: list[int]) -> list[int]:
+        if batch[0] == 99:
+            release.wait(5)
+        return batch
+
+    w = await started(BatchWorker("m", maybe_hang, max_batch_size=1, max_delay_ms=0,
+                                  queue_size=8, call_timeout_s=0.2))
+    try:
+        with pytest.raises(DeadlineExceeded, match="did not answer"):
+            await w.submit(99, deadline=far())
+        assert (await w.submit(7, deadline=far()))[0] == 7
+    finally:
+        release.set()
+        await w.stop()

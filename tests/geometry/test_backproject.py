@@ -1,0 +1,88 @@
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from service.errors import DegenerateInput, DepthError, ShapeError
+from service.geometry.backproject import (
+    backproject_depth,
+    backproject_depth_with_pixels,
+    sample_points,
+)
+from service.geometry.transforms import project_points
+from tests.geometry.conftest import K_LMO
+
+
+def _depth(seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    d = rng.integers(400, 1200, (48, 64)).astype(np.uint16)
+    d[rng.random(d.shape) < 0.2] = 0
+    return d
+
+
+def test_round_trip_reprojects_to_the_pixels() -> None:
+    d = _depth()
+    pts_m, uv = backproject_depth_with_pixels(d, K_LMO, 0.1)
+    assert pts_m.dtype == np.float32 and uv.dtype == np.int32
+    assert pts_m.shape[0] == np.count_nonzero(d)
+    # depth unit 0.1 mm -> metres
+    np.testing.assert_allclose(pts_m[:, 2], d[uv[:, 1], uv[:, 0]] * 0.1 / 1000.0, rtol=1e-6)
+    reproj = project_points(pts_m.astype(np.float64) * 1000.0, np.eye(3), np.zeros(3), K_LMO)
+    np.testing.assert_allclose(reproj, uv, atol=1e-3)
+
+
+def test_float_depth_skips_nan_zero_negative() -> None:
+    d = np.full((4, 5), 500.0, dtype=np.float32)
+    d[0, 0], d[1, 1], d[2, 2] = np.nan, 0.0, -3.0
+    pts = backproject_depth(d, K_LMO, 1.0)
+    assert pts.shape == (17, 3)
+    np.testing.assert_allclose(pts[:, 2], 0.5)
+
+
+def test_box_is_clipped_and_mask_applies() -> None:
+    d = _depth()
+    _, uv = backproject_depth_with_pixels(d, K_LMO, 1.0, box_xyxy=(-10, 5, 20.2, 1000))
+    assert uv[:, 0].min() >= 0 and uv[:, 0].max() <= 20 and uv[:, 1].min() >= 5
+    mask = np.zeros(d.shape, dtype=bool)
+    mask[10:20, 30:40] = True
+    _, uv = backproject_depth_with_pixels(d, K_LMO, 1.0, mask=mask)
+    assert mask[uv[:, 1], uv[:, 0]].all()
+    assert uv.shape[0] == np.count_nonzero(d[mask])
+    empty = backproject_depth(d, K_LMO, 1.0, box_xyxy=(100, 100, 200, 200))
+    assert empty.shape == (0, 3)
+
+
+def test_skewed_intrinsics() -> None:
+    K = K_LMO.copy()
+    K[0, 1] = 3.0
+    d = _depth(1)
+    pts, uv = backproject_depth_with_pixels(d, K, 1.0)
+    reproj = project_points(pts.astype(np.float64) * 1000.0, np.eye(3), np.zeros(3), K)
+    np.testing.assert_allclose(reproj, uv, atol=1e-3)
+
+
+def test_depth_errors() -> None:
+    with pytest.raises(DepthError):
+        backproject_depth(np.zeros((4, 4, 1), np.uint16), K_LMO, 1.0)
+    with pytest.raises(DepthError):
+        backproject_depth(np.zeros((4, 4), np.int32), K_LMO, 1.0)
+    with pytest.raises(DepthError):
+        backproject_depth(np.zeros((4, 4), np.uint16), K_LMO, 0.0)
+    with pytest.raises(DepthError):
+        backproject_depth(np.zeros((4, 4), np.uint16), K_LMO, 1.0, mask=np.ones((3, 3), bool))
+    with pytest.raises(ShapeError):
+        backproject_depth(np.zeros((4, 4), np.uint16), K_LMO, 1.0, box_xyxy=(0, 0, 1))
+
+
+def test_sample_points_deterministic_with_and_without_repeats() -> None:
+    pts = np.arange(30, dtype=np.float32).reshape(10, 3)
+    a = sample_points(pts, 4, seed=1)
+    assert a.shape == (4, 3) and len({tuple(r) for r in a}) == 4
+    np.testing.assert_array_equal(a, sample_points(pts, 4, seed=1))
+    b = sample_points(pts, 25, seed=1)
+    assert b.shape == (25, 3) and b.dtype == np.float32
+    assert {tuple(r) for r in b} == {tuple(r) for r in pts}  # every point at least once
+    with pytest.raises(DegenerateInput):
+        sample_points(np.zeros((0, 3)), 5)
+    with pytest.raises(ShapeError):
+        sample_points(pts, 0)

@@ -1,0 +1,174 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from service.errors import DegenerateInput, ShapeError, SolverFailed
+from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
+from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
+from tests.geometry.conftest import K_LMO, project, random_pose
+
+BOX = {
+    "min_x": -37.93,
+    "min_y": -38.80,
+    "min_z": -45.88,
+    "size_x": 75.87,
+    "size_y": 77.60,
+    "size_z": 91.77,
+}
+KP = box_keypoints_mm(BOX)
+
+
+def test_noise_free_box_keypoints_recovered_to_1e6() -> None:
+    R, t = random_pose(1)
+    res = solve_pnp_ransac(KP, project(KP, R, t, K_LMO), K_LMO)
+    assert res.num_inliers == 9 and res.inlier_mask.all()
+    np.testing.assert_allclose(res.R_cam_from_obj, R, atol=1e-6)
+    np.testing.assert_allclose(res.t_cam_from_obj_mm, t, atol=1e-6 * 600)
+    assert res.reprojection_error_px < 1e-6
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 100_000), st.floats(300.0, 1500.0), st.floats(400.0, 1200.0))
+def test_property_noise_free_random_scenes(seed: int, distance: float, focal: float) -> None:
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-60, 60, (12, 3))
+    R, t = random_pose(seed, distance)
+    K = np.array([[focal, 0, 320.0], [0, focal * 1.01, 240.0], [0, 0, 1]])
+    res = solve_pnp_ransac(P, project(P, R, t, K), K)
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 1e-4
+    np.testing.assert_allclose(res.t_cam_from_obj_mm, t, atol=1e-4 * distance)
+
+
+def test_noise_and_30pct_outliers_within_tolerance() -> None:
+    """1 px Gaussian noise on 40 points, 30 % of them moved 20-80 px: rotation < 1 deg,
+    translation < 1 % of the distance, and the outliers are found."""
+    rng = np.random.default_rng(7)
+    P = rng.uniform(-60, 60, (40, 3))
+    R, t = random_pose(7, 700.0)
+    uv = project(P, R, t, K_LMO) + rng.normal(0, 1.0, (40, 2))
+    out = np.zeros(40, dtype=bool)
+    out[rng.choice(40, 12, replace=False)] = True
+    direction = rng.normal(size=(12, 2))
+    uv[out] += (
+        direction / np.linalg.norm(direction, axis=1, keepdims=True) * rng.uniform(20, 80, (12, 1))
+    )
+    res = solve_pnp_ransac(P, uv, K_LMO, reprojection_px=5.0)
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 1.0
+    assert np.linalg.norm(res.t_cam_from_obj_mm - t) < 0.01 * 700.0
+    assert not (res.inlier_mask & out).any()
+    assert res.num_inliers >= 25
+
+
+def test_matches_opencv_on_clean_noisy_data() -> None:
+    """Unweighted, no outliers: our LM reaches the same optimum as OpenCV's iterative solver."""
+    rng = np.random.default_rng(3)
+    R, t = random_pose(3)
+    uv = project(KP, R, t, K_LMO) + rng.normal(0, 0.5, (9, 2))
+    res = solve_pnp_ransac(KP, uv, K_LMO)
+    ok, rvec, tvec = cv2.solvePnP(KP, uv, K_LMO, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    assert ok
+    assert rotation_angle_deg(res.R_cam_from_obj, cv2.Rodrigues(rvec)[0]) < 1e-3
+    np.testing.assert_allclose(res.t_cam_from_obj_mm, tvec.ravel(), atol=1e-2)
+
+
+def test_weights_pull_towards_trusted_points() -> None:
+    """A keypoint shifted 6 px (inside the threshold) matters less with a low weight."""
+    R, t = random_pose(11)
+    uv = project(KP, R, t, K_LMO)
+    uv[0] += 6.0
+    plain = solve_pnp_ransac(KP, uv, K_LMO)
+    w = np.ones(9)
+    w[0] = 1e-3
+    weighted = solve_pnp_ransac(KP, uv, K_LMO, weights=w)
+    assert rotation_angle_deg(weighted.R_cam_from_obj, R) < rotation_angle_deg(
+        plain.R_cam_from_obj, R
+    )
+
+
+def test_zero_weight_and_nan_points_are_unused() -> None:
+    R, t = random_pose(5)
+    uv = project(KP, R, t, K_LMO)
+    uv[2] = np.nan
+    w = np.ones(9)
+    w[4] = 0.0
+    res = solve_pnp_ransac(KP, uv, K_LMO, weights=w)
+    assert not res.inlier_mask[2] and not res.inlier_mask[4]
+    assert res.num_inliers == 7
+    np.testing.assert_allclose(res.R_cam_from_obj, R, atol=1e-6)
+
+
+def test_deterministic_for_a_seed() -> None:
+    rng = np.random.default_rng(2)
+    R, t = random_pose(2)
+    uv = project(KP, R, t, K_LMO) + rng.normal(0, 1, (9, 2))
+    uv[:2] += 50
+    a = solve_pnp_ransac(KP, uv, K_LMO, seed=4)
+    b = solve_pnp_ransac(KP, uv, K_LMO, seed=4)
+    np.testing.assert_array_equal(a.R_cam_from_obj, b.R_cam_from_obj)
+    np.testing.assert_array_equal(a.inlier_mask, b.inlier_mask)
+
+
+def test_degenerate_inputs_raise_typed_errors() -> None:
+    R, t = random_pose(0)
+    uv = project(KP, R, t, K_LMO)
+    with pytest.raises(DegenerateInput):
+        solve_pnp_ransac(KP[:3], uv[:3], K_LMO)
+    w = np.zeros(9)
+    w[:3] = 1
+    with pytest.raises(DegenerateInput):
+        solve_pnp_ransac(KP, uv, K_LMO, weights=w)
+    line = np.outer(np.arange(6.0), [1.0, 2.0, 3.0])
+    with pytest.raises(DegenerateInput):
+        solve_pnp_ransac(line, project(line, R, t, K_LMO), K_LMO)
+    with pytest.raises(DegenerateInput):
+        solve_pnp_ransac(KP, np.full((9, 2), 100.0), K_LMO)
+    with pytest.raises(ShapeError):
+        solve_pnp_ransac(KP, uv[:8], K_LMO)
+    with pytest.raises(ShapeError):
+        solve_pnp_ransac(KP, uv, K_LMO, weights=-np.ones(9))
+    with pytest.raises(DegenerateInput):
+        solve_pnp_ransac(KP, uv, np.eye(3) * 0)
+
+
+def test_no_consensus_raises_solver_failed() -> None:
+    rng = np.random.default_rng(0)
+    uv = rng.uniform(0, 640, (9, 2))
+    with pytest.raises(SolverFailed):
+        solve_pnp_ransac(KP, uv, K_LMO, reprojection_px=0.5, min_inliers=9)
+
+
+def test_uncertainty_pnp_downweights_the_uncertain_keypoint() -> None:
+    """Keypoint 0 is off by 10 px along x but its covariance says sigma_x = 20 px: the
+    Mahalanobis fit recovers the pose much better than the plain one."""
+    rng = np.random.default_rng(9)
+    R, t = random_pose(9)
+    uv = project(KP, R, t, K_LMO) + rng.normal(0, 0.3, (9, 2))
+    uv[0, 0] += 10.0
+    cov = np.tile(np.eye(2) * 0.09, (9, 1, 1))
+    cov[0] = np.diag([400.0, 0.09])
+    res = solve_pnp_uncertainty(KP, uv, cov, K_LMO, reprojection_px=20.0)
+    plain = solve_pnp_ransac(KP, uv, K_LMO, reprojection_px=20.0)
+    assert res.num_inliers == 9
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 0.5 * rotation_angle_deg(
+        plain.R_cam_from_obj, R
+    )
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 0.2
+
+
+def test_uncertainty_pnp_with_init_and_bad_covariances() -> None:
+    R, t = random_pose(4)
+    uv = project(KP, R, t, K_LMO)
+    cov = np.tile(np.eye(2), (9, 1, 1))
+    cov[3] = -np.eye(2)  # not positive definite: unused
+    init = solve_pnp_ransac(KP, uv, K_LMO)
+    res = solve_pnp_uncertainty(KP, uv, cov, K_LMO, init=init)
+    assert not res.inlier_mask[3] and res.num_inliers == 8
+    np.testing.assert_allclose(res.R_cam_from_obj, R, atol=1e-6)
+    with pytest.raises(ShapeError):
+        solve_pnp_uncertainty(KP, uv, cov[:, :1], K_LMO)
+    with pytest.raises(DegenerateInput):
+        solve_pnp_uncertainty(KP, uv, -cov, K_LMO, init=init)

@@ -1,0 +1,108 @@
+"""Tiny ONNX graphs whose outputs encode a known answer (test fixtures only, never shipped).
+
+Every graph reads its batch size from its first input and broadcasts constant per-item outputs
+to it, so the service can batch them like real models.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+OPSET = 17
+
+
+def _const(name: str, value: np.ndarray) -> onnx.NodeProto:
+    return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(value, name))
+
+
+def _broadcast_nodes(
+    input_name: str, out_name: str, per_item: np.ndarray, prefix: str
+) -> list[onnx.NodeProto]:
+    """Nodes making ``out_name`` = ``per_item`` repeated along a batch axis of ``input_name``."""
+    item = np.ascontiguousarray(per_item[None])
+    return [
+        _const(f"{prefix}_value", item),
+        helper.make_node("Shape", [input_name], [f"{prefix}_inshape"]),
+        _const(f"{prefix}_zero", np.array([0], np.int64)),
+        _const(f"{prefix}_one", np.array([1], np.int64)),
+        helper.make_node(
+            "Slice", [f"{prefix}_inshape", f"{prefix}_zero", f"{prefix}_one"], [f"{prefix}_b"]
+        ),
+        _const(f"{prefix}_dims", np.array(per_item.shape, np.int64)),
+        helper.make_node("Concat", [f"{prefix}_b", f"{prefix}_dims"], [f"{prefix}_shape"], axis=0),
+        helper.make_node("Expand", [f"{prefix}_value", f"{prefix}_shape"], [out_name]),
+    ]
+
+
+def _vi(name: str, dtype: int, shape: list[int | str]) -> onnx.ValueInfoProto:
+    return helper.make_tensor_value_info(name, dtype, shape)
+
+
+def constant_model(
+    path: Path,
+    inputs: dict[str, list[int | str]],
+    outputs: dict[str, np.ndarray],
+    *,
+    extra_nodes: list[onnx.NodeProto] | None = None,
+    extra_outputs: dict[str, list[int | str]] | None = None,
+) -> Path:
+    """A graph with float32 ``inputs`` (batch axis 'B') and constant per-item ``outputs``."""
+    first = next(iter(inputs))
+    nodes: list[onnx.NodeProto] = []
+    outs = []
+    for i, (name, value) in enumerate(outputs.items()):
+        nodes += _broadcast_nodes(first, name, value, f"o{i}")
+        dtype = TensorProto.INT64 if value.dtype == np.int64 else TensorProto.FLOAT
+        outs.append(_vi(name, dtype, ["B", *value.shape]))
+    nodes += extra_nodes or []
+    for name, shape in (extra_outputs or {}).items():
+        outs.append(_vi(name, TensorProto.FLOAT, shape))
+    graph = helper.make_graph(
+        nodes, "fixture", [_vi(n, TensorProto.FLOAT, s) for n, s in inputs.items()], outs
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(path))
+    return path
+
+
+def yolov8_detector(
+    path: Path, input_hw: tuple[int, int], boxes_in_xyxy: np.ndarray, class_idx: list[int],
+    num_classes: int, *, score: float = 0.9, anchors: int = 16,
+) -> Path:
+    """Raw head [B, 4+C, A]: one confident anchor per given box, the rest empty."""
+    head = np.zeros((4 + num_classes, anchors), np.float32)
+    head[2:4] = 1.0  # tiny but valid boxes for the empty anchors
+    for a, (box, c) in enumerate(zip(boxes_in_xyxy, class_idx, strict=True)):
+        x1, y1, x2, y2 = box
+        head[:4, a] = [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
+        head[4 + c, a] = score
+    h, w = input_hw
+    return constant_model(path, {"images": ["B", 3, h, w]}, {"output0": head})
+
+
+def densepose_model(
+    path: Path, size: int, num_points: int, quat_xyzw: np.ndarray, t_minus_c_m: np.ndarray,
+    confidence: np.ndarray,
+) -> Path:
+    """Per-point outputs; ``translation = (t - c) - points`` is computed from the input."""
+    n = num_points
+    rot = np.tile(np.asarray(quat_xyzw, np.float32), (1, n, 1))
+    conf = np.asarray(confidence, np.float32).reshape(1, n)
+    extra = [
+        _const("tc", np.asarray(t_minus_c_m, np.float32).reshape(1, 1, 1, 3)),
+        _const("axis1", np.array([1], np.int64)),
+        helper.make_node("Unsqueeze", ["points", "axis1"], ["points_c"]),
+        helper.make_node("Sub", ["tc", "points_c"], ["translation"]),
+    ]
+    return constant_model(
+        path, {"image": ["B", 3, size, size], "points": ["B", n, 3]},
+        {"rotation": rot, "confidence": conf},
+        extra_nodes=extra, extra_outputs={"translation": ["B", 1, n, 3]},
+    )

@@ -1,0 +1,198 @@
+"""Training sets built from a BOP split: a memory-mapped cache, then torch Datasets for the
+detector (letterboxed images + boxes), the 2D keypoint model and the RGB-D keypoint model."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from training.bop_io import load_split, read_depth_mm, read_rgb
+from training.crops import box_points, crop_square, crop_window, normalise
+from training.lmo import OBJ_IDS, all_keypoints_mm
+
+INST_DTYPE = np.dtype([("frame", "i4"), ("k", "i4"), ("cls", "i4"), ("R", "f8", (9,)),
+                       ("t_mm", "f8", (3,)), ("bbox_visib", "f4", (4,)), ("visib", "f4"),
+                       ("px_visib", "i4")])
+
+
+def build_cache(split_dir: str | Path, cache_dir: str | Path) -> Path:
+    """Decode a BOP split once into .npy arrays (rgb, depth_mm, inst label maps, K, instances)."""
+    split_dir, cache_dir = Path(split_dir), Path(cache_dir)
+    done = cache_dir / "done.json"
+    frames = load_split(split_dir)
+    if done.exists() and json.loads(done.read_text()).get("frames") == len(frames):
+        return cache_dir
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    n = len(frames)
+    rgb = np.lib.format.open_memmap(cache_dir / "rgb.npy", "w+", np.uint8, (n, 480, 640, 3))
+    depth = np.lib.format.open_memmap(cache_dir / "depth.npy", "w+", np.uint16, (n, 480, 640))
+    inst = np.lib.format.open_memmap(cache_dir / "inst.npy", "w+", np.uint8, (n, 480, 640))
+    Ks = np.zeros((n, 3, 3), np.float64)
+    rows = []
+    t0 = time.time()
+    for i, fr in enumerate(frames):
+        rgb[i] = read_rgb(fr)
+        depth[i] = np.round(read_depth_mm(fr)).astype(np.uint16)
+        lab = np.zeros((480, 640), np.uint8)
+        for k, ins in enumerate(fr.instances):
+            m = cv2.imread(str(ins.mask_path), cv2.IMREAD_GRAYSCALE) > 127
+            lab[m] = k + 1
+            rows.append((i, k, OBJ_IDS.index(ins.obj_id), ins.R_cam_from_obj.reshape(-1),
+                         ins.t_cam_from_obj_mm, np.array(ins.bbox_visib, np.float32),
+                         ins.visib_fract, ins.px_count_visib))
+        inst[i] = lab
+        Ks[i] = fr.K
+        if i % 500 == 0:
+            print(f"[cache] {split_dir}: {i}/{n} ({time.time() - t0:.0f} s)", file=sys.stderr)
+    np.save(cache_dir / "K.npy", Ks)
+    np.save(cache_dir / "instances.npy", np.array(rows, INST_DTYPE))
+    rgb.flush()
+    depth.flush()
+    inst.flush()
+    done.write_text(json.dumps({"frames": n}))
+    return cache_dir
+
+
+class Cache:
+    """Memory-mapped view of a cache directory."""
+
+    def __init__(self, cache_dir: str | Path) -> None:
+        d = Path(cache_dir)
+        self.rgb = np.load(d / "rgb.npy", mmap_mode="r")
+        self.depth = np.load(d / "depth.npy", mmap_mode="r")
+        self.inst = np.load(d / "inst.npy", mmap_mode="r")
+        self.K = np.load(d / "K.npy")
+        self.instances = np.load(d / "instances.npy")
+
+
+def letterbox_matrix(src_wh: tuple[int, int], dst_hw: tuple[int, int]) -> np.ndarray:
+    """2x3 affine (image -> network input) of a centred aspect-keeping letterbox."""
+    W, H = src_wh
+    h, w = dst_hw
+    s = min(w / W, h / H)
+    return np.array([[s, 0, (w - s * W) / 2], [0, s, (h - s * H) / 2]], np.float64)
+
+
+def color_jitter(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
+    """Cheap per-sample brightness/contrast/channel jitter of uint8 RGB."""
+    x = img.astype(np.float32)
+    x = (x - 128) * rng.uniform(0.8, 1.2) + 128 + rng.uniform(-20, 20)
+    x *= rng.uniform(0.9, 1.1, size=3)
+    return np.clip(x, 0, 255).astype(np.uint8)
+
+
+class DetectorSet(Dataset):
+    """Letterboxed, randomly scaled/shifted images with their visible boxes (input pixels)."""
+
+    def __init__(self, cache: Cache, input_hw: tuple[int, int], augment: bool, seed: int = 0,
+                 min_visib: float = 0.1, min_px: int = 30) -> None:
+        self.c, self.hw, self.augment, self.seed = cache, input_hw, augment, seed
+        ins = cache.instances
+        keep = (ins["visib"] >= min_visib) & (ins["px_visib"] >= min_px)
+        self.by_frame: dict[int, np.ndarray] = {}
+        for row in ins[keep]:
+            self.by_frame.setdefault(int(row["frame"]), []).append(row)
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.c.rgb)
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        M = letterbox_matrix((640, 480), self.hw)
+        if self.augment:
+            a = rng.uniform(0.75, 1.3)
+            h, w = self.hw
+            cx, cy = w / 2, h / 2
+            A = np.array([[a, 0, (1 - a) * cx + rng.uniform(-0.15, 0.15) * w],
+                          [0, a, (1 - a) * cy + rng.uniform(-0.15, 0.15) * h], [0, 0, 1]])
+            M = (A @ np.vstack([M, [0, 0, 1]]))[:2]
+        img = cv2.warpAffine(np.asarray(self.c.rgb[i]), M, (self.hw[1], self.hw[0]),
+                             flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114))
+        if self.augment:
+            img = color_jitter(rng, img)
+        boxes = []
+        for row in self.by_frame.get(i, []):
+            x, y, w, h = row["bbox_visib"]
+            p = M @ np.array([[x, y, 1], [x + w, y + h, 1]]).T
+            x0, y0 = np.clip(p[:, 0], 0, [self.hw[1], self.hw[0]])
+            x1, y1 = np.clip(p[:, 1], 0, [self.hw[1], self.hw[0]])
+            if x1 - x0 >= 4 and y1 - y0 >= 4:
+                boxes.append([row["cls"], x0, y0, x1, y1])
+        t = torch.tensor(boxes, dtype=torch.float32).reshape(-1, 5)
+        return torch.from_numpy(normalise(img)), t
+
+
+def collate_detector(batch: list) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
+
+
+def jitter_box(rng: np.random.Generator, box: np.ndarray, amount: float) -> np.ndarray:
+    """Scale (each side) and shift a box (x, y, w, h) at random, as a detector might err."""
+    x, y, w, h = (float(v) for v in box)
+    cx, cy = x + w / 2, y + h / 2
+    size = max(w, h)
+    w2 = w * rng.uniform(1 - amount, 1 + amount)
+    h2 = h * rng.uniform(1 - amount, 1 + amount)
+    cx += rng.normal(0, amount * 0.5) * size
+    cy += rng.normal(0, amount * 0.5) * size
+    return np.array([cx - w2 / 2, cy - h2 / 2, w2, h2])
+
+
+class PoseSet(Dataset):
+    """Crops (and depth points) of single instances with their keypoint targets.
+
+    Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised, kp3d [K,3] metres minus the
+    point centroid, points [N,3], point_on_obj [N] (float 0/1).
+    """
+
+    def __init__(self, cache: Cache, size: int, padding: float, num_points: int, augment: bool,
+                 seed: int = 0, min_visib: float = 0.2, jitter: float = 0.15) -> None:
+        self.c, self.size, self.pad, self.n = cache, size, padding, num_points
+        self.augment, self.seed, self.jitter = augment, seed, jitter
+        ins = cache.instances
+        self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
+        self.kp_mm = all_keypoints_mm().astype(np.float64)
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        row = self.rows[i]
+        rng = np.random.default_rng([self.seed, self.epoch, i])
+        f = int(row["frame"])
+        box = row["bbox_visib"].astype(np.float64)
+        if self.augment:
+            box = jitter_box(rng, box, self.jitter)
+        win = crop_window(box, self.pad)
+        rgb = np.asarray(self.c.rgb[f])
+        crop = crop_square(rgb, win, self.size)
+        if self.augment:
+            crop = color_jitter(rng, crop)
+        K = self.c.K[f]
+        R = row["R"].reshape(3, 3)
+        kp_cam_mm = self.kp_mm[row["cls"]] @ R.T + row["t_mm"]
+        uv = kp_cam_mm @ K.T
+        uv = uv[:, :2] / uv[:, 2:3]
+        kp2d = (uv - np.array(win[:2])) / win[2]
+        out = {"image": torch.from_numpy(normalise(crop)),
+               "cls": torch.tensor(int(row["cls"])),
+               "kp2d": torch.from_numpy(kp2d.astype(np.float32))}
+        if self.n > 0:
+            depth = np.asarray(self.c.depth[f])
+            pts, c, v, u = box_points(depth, K, box, self.n, rng if self.augment else None)
+            on = np.zeros(self.n, np.float32)
+            if len(v):
+                on = (np.asarray(self.c.inst[f])[v, u] == row["k"] + 1).astype(np.float32)
+            out["points"] = torch.from_numpy(pts)
+            out["point_on_obj"] = torch.from_numpy(on)
+            out["kp3d"] = torch.from_numpy((kp_cam_mm / 1000.0 - c).astype(np.float32))
+        return out

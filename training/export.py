@@ -1,0 +1,134 @@
+"""Export the trained checkpoints to ONNX (opset 17, dynamic batch axis), check onnxruntime
+against torch on fixed inputs, and time onnxruntime at batch 1/8/32.
+
+    python -m training.export [--store model_store] [--only lmo-kp2d]
+
+Writes ``<store>/models/<name>/1/model.onnx`` and ``training/checkpoints/<name>.export.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from training.nets import Detector
+from training.train_pose import CONFIGS, build_model
+from training.trainer import CKPT_DIR, load_checkpoint
+
+
+def count_macs(model: nn.Module, inputs: tuple[torch.Tensor, ...]) -> int:
+    """Multiply-accumulates of the Conv/Linear layers for one forward pass at batch 1."""
+    total = [0]
+
+    def hook(mod: nn.Module, inp: tuple, out: torch.Tensor) -> None:
+        if isinstance(mod, nn.Conv2d):
+            k = mod.kernel_size[0] * mod.kernel_size[1] * mod.in_channels // mod.groups
+            total[0] += int(out.numel() // out.shape[0] * k)
+        elif isinstance(mod, nn.Conv1d):
+            total[0] += int(out.numel() // out.shape[0] * mod.kernel_size[0] * mod.in_channels)
+        elif isinstance(mod, nn.Linear):
+            total[0] += int(out.numel() // out.shape[0] * mod.in_features)
+
+    hs = [m.register_forward_hook(hook) for m in model.modules()
+          if isinstance(m, nn.Conv2d | nn.Conv1d | nn.Linear)]
+    with torch.no_grad():
+        model(*[x[:1] for x in inputs])
+    for h in hs:
+        h.remove()
+    return total[0]
+
+
+def example_inputs(name: str, extra: dict, batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """Fixed random inputs of the model's contract names."""
+    rng = np.random.default_rng(seed)
+    if name == "lmo-detector":
+        h, w = extra["input_hw"]
+        return {"images": rng.normal(size=(batch, 3, h, w)).astype(np.float32)}
+    s = extra["size"]
+    out = {"image": rng.normal(size=(batch, 3, s, s)).astype(np.float32)}
+    if extra["num_points"]:
+        pts = rng.normal(0, 0.04, size=(batch, extra["num_points"], 3)).astype(np.float32)
+        out["points"] = pts - pts.mean(1, keepdims=True)
+    return out
+
+
+def load_trained(name: str) -> tuple[nn.Module, dict]:
+    ck = torch.load(CKPT_DIR / f"{name}.pt", map_location="cpu", weights_only=False)
+    extra = ck["extra"]
+    if name == "lmo-detector":
+        model: nn.Module = Detector(width=extra["width"])
+    else:
+        kind = "kp2d" if name == "lmo-kp2d" else "kp3d"
+        model = build_model(kind, extra.get("width"))
+    load_checkpoint(CKPT_DIR / f"{name}.pt", model)
+    model.eval()
+    return model, {**extra, "epochs": ck["epoch"], "wall_s": ck["wall_s"],
+                   "history": ck["history"]}
+
+
+def export_one(name: str, store: Path, threads: int = 2) -> dict:
+    import onnxruntime as ort
+
+    model, extra = load_trained(name)
+    inputs = example_inputs(name, extra, 4)
+    in_names = list(inputs)
+    out_names = ["output0"] if name == "lmo-detector" else ["keypoints", "confidence"]
+    dest = store / "models" / name / "1" / "model.onnx"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tens = tuple(torch.from_numpy(v) for v in inputs.values())
+    dyn = {n: {0: "batch"} for n in in_names + out_names}
+    torch.onnx.export(model, tens, str(dest), input_names=in_names, output_names=out_names,
+                      dynamic_axes=dyn, opset_version=17, dynamo=False)
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    sess = ort.InferenceSession(str(dest), so, providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        ref = model(*tens)
+    ref = ref if isinstance(ref, tuple) else (ref,)
+    got = sess.run(None, inputs)
+    diff = max(float(np.abs(r.numpy() - g).max()) for r, g in zip(ref, got))
+    timings = {}
+    for b in (1, 8, 32):
+        feed = example_inputs(name, extra, b, seed=1)
+        sess.run(None, feed)
+        ts = []
+        for _ in range(7 if b < 32 else 5):
+            t0 = time.perf_counter()
+            sess.run(None, feed)
+            ts.append((time.perf_counter() - t0) * 1000)
+        timings[str(b)] = float(np.median(ts))
+    info = {
+        "name": name, "file": str(dest), "size_bytes": dest.stat().st_size,
+        "params": int(sum(p.numel() for p in model.parameters())),
+        "macs": count_macs(model, tens), "max_abs_diff": diff, "ort_ms": timings,
+        "ort_threads": threads, "inputs": {k: list(v.shape[1:]) for k, v in inputs.items()},
+        "outputs": {n: list(o.shape[1:]) for n, o in zip(out_names, got)},
+        **{k: v for k, v in extra.items() if k != "history"},
+        "final_losses": extra["history"][-1] if extra["history"] else {},
+    }
+    (CKPT_DIR / f"{name}.export.json").write_text(json.dumps(info, indent=1))
+    return info
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Export trained models to ONNX")
+    ap.add_argument("--store", default="model_store")
+    ap.add_argument("--only", action="append")
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d"]
+    for n in names:
+        info = export_one(n, Path(a.store), a.threads)
+        print(json.dumps({k: info[k] for k in ("name", "size_bytes", "params", "macs",
+                                                 "max_abs_diff", "ort_ms")}))
+
+
+if __name__ == "__main__":
+    main()

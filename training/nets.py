@@ -1,0 +1,163 @@
+"""The three bundled networks (torch): a small anchor-free detector, a 2D keypoint regressor and
+an RGB-D keypoint voter. Each ``forward`` already produces the exported contract tensors."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+NUM_CLASSES = 8
+NUM_KP = 9
+
+
+def conv_bn(cin: int, cout: int, k: int = 3, s: int = 1) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, s, k // 2, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class Residual(nn.Module):
+    """Two 3x3 convs with an identity shortcut."""
+
+    def __init__(self, c: int) -> None:
+        super().__init__()
+        self.a = conv_bn(c, c)
+        self.b = nn.Sequential(nn.Conv2d(c, c, 3, 1, 1, bias=False), nn.BatchNorm2d(c))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.b(self.a(x)))
+
+
+def stage(cin: int, cout: int, blocks: int) -> nn.Sequential:
+    return nn.Sequential(conv_bn(cin, cout, 3, 2), *[Residual(cout) for _ in range(blocks)])
+
+
+class Detector(nn.Module):
+    """Anchor-free detector with heads at stride 8 and 16 (CenterNet-style assignment).
+
+    forward(images [B,3,H,W] normalised) -> [B, 4 + C, A]: cx, cy, w, h in input pixels, then
+    sigmoid class scores; anchors are the stride-8 cells (row-major) then the stride-16 cells.
+    ``forward_raw`` gives the training tensors per head.
+    """
+
+    strides = (8, 16)
+
+    def __init__(self, num_classes: int = NUM_CLASSES, width: int = 32) -> None:
+        super().__init__()
+        w = width
+        self.c = num_classes
+        self.stem = nn.Sequential(conv_bn(3, w // 2, 3, 2), stage(w // 2, w, 1))   # /4
+        self.s8 = stage(w, 2 * w, 2)       # /8
+        self.s16 = stage(2 * w, 4 * w, 2)  # /16
+        self.s32 = stage(4 * w, 4 * w, 1)  # /32
+        self.lat16 = conv_bn(8 * w, 3 * w, 1)
+        self.lat8 = conv_bn(3 * w + 2 * w, 2 * w, 1)
+        self.p16 = Residual(3 * w)
+        self.p8 = Residual(2 * w)
+        self.head8 = nn.Sequential(conv_bn(2 * w, 2 * w), nn.Conv2d(2 * w, num_classes + 4, 1))
+        self.head16 = nn.Sequential(conv_bn(3 * w, 3 * w), nn.Conv2d(3 * w, num_classes + 4, 1))
+        for head in (self.head8, self.head16):
+            nn.init.constant_(head[-1].bias[:num_classes], -4.0)
+            nn.init.zeros_(head[-1].bias[num_classes:])
+
+    def forward_raw(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Per head [B, C + 4, h, w]: class logits, then dx, dy (cells), log w, log h (cells)."""
+        c8 = self.s8(self.stem(x))
+        c16 = self.s16(c8)
+        c32 = self.s32(c16)
+        p16 = self.p16(self.lat16(torch.cat([c16, F.interpolate(c32, size=c16.shape[-2:])], 1)))
+        p8 = self.p8(self.lat8(torch.cat([c8, F.interpolate(p16, size=c8.shape[-2:])], 1)))
+        return [self.head8(p8), self.head16(p16)]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        outs = []
+        for raw, s in zip(self.forward_raw(x), self.strides):
+            B, _, h, w = raw.shape
+            gy = torch.arange(h, dtype=raw.dtype).view(1, h, 1).expand(1, h, w)
+            gx = torch.arange(w, dtype=raw.dtype).view(1, 1, w).expand(1, h, w)
+            cls = torch.sigmoid(raw[:, : self.c])
+            d = raw[:, self.c:]
+            cx = (gx + 0.5 + d[:, 0]) * s
+            cy = (gy + 0.5 + d[:, 1]) * s
+            bw = torch.exp(d[:, 2].clamp(max=6.0)) * s
+            bh = torch.exp(d[:, 3].clamp(max=6.0)) * s
+            box = torch.stack([cx, cy, bw, bh], 1)
+            outs.append(torch.cat([box, cls], 1).flatten(2))
+        return torch.cat(outs, 2)
+
+
+class Keypoints2D(nn.Module):
+    """RGB crop [B,3,S,S] -> keypoints [B,C,K,2] crop-normalised, confidence [B,C,K] in 0..1."""
+
+    def __init__(self, size: int = 96, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
+                 width: int = 24) -> None:
+        super().__init__()
+        w = width
+        self.c, self.k = num_classes, num_kp
+        self.features = nn.Sequential(
+            conv_bn(3, w, 3, 2), Residual(w),
+            stage(w, 2 * w, 2), stage(2 * w, 4 * w, 2), stage(4 * w, 6 * w, 1),
+            conv_bn(6 * w, 32, 1))
+        cells = (size // 16) ** 2
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(32 * cells, 512), nn.ReLU(inplace=True),
+                                nn.Dropout(0.1))
+        self.kp = nn.Linear(512, num_classes * num_kp * 2)
+        self.conf = nn.Linear(512, num_classes * num_kp)
+        nn.init.zeros_(self.kp.bias)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.fc(self.features(image))
+        kp = self.kp(h).view(-1, self.c, self.k, 2) + 0.5
+        conf = torch.sigmoid(self.conf(h)).view(-1, self.c, self.k)
+        return kp, conf
+
+
+class Keypoints3D(nn.Module):
+    """RGB crop [B,3,S,S] + points [B,N,3] (m, minus centroid) -> keypoints [B,C,K,3] (m, minus
+    centroid) and confidence [B,C,K].
+
+    Every point votes for each keypoint with an offset (PVN3D/DON6D-style); votes are averaged
+    with learned per-point weights, so translation = point centroid + a predicted residual.
+    """
+
+    def __init__(self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
+                 width: int = 16) -> None:
+        super().__init__()
+        w = width
+        self.c, self.k = num_classes, num_kp
+        self.rgb = nn.Sequential(conv_bn(3, w, 3, 2), stage(w, 2 * w, 1), stage(2 * w, 4 * w, 1),
+                                 stage(4 * w, 8 * w, 1), nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.local = nn.Sequential(nn.Conv1d(3, 64, 1), nn.ReLU(inplace=True),
+                                   nn.Conv1d(64, 128, 1), nn.ReLU(inplace=True))
+        self.glob = nn.Sequential(nn.Conv1d(128, 256, 1), nn.ReLU(inplace=True))
+        fused = 128 + 256 + 8 * w
+        self.head = nn.Sequential(nn.Conv1d(fused, 128, 1), nn.ReLU(inplace=True),
+                                  nn.Conv1d(128, 128, 1), nn.ReLU(inplace=True))
+        self.offset = nn.Conv1d(128, num_classes * num_kp * 3, 1)
+        self.weight = nn.Conv1d(128, num_classes, 1)
+        self.seg = nn.Conv1d(128, 1, 1)
+        self.conf = nn.Linear(256 + 8 * w, num_classes * num_kp)
+
+    def forward_votes(self, image: torch.Tensor, points: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(votes [B,C,K,N,3] m, weights [B,C,N] summing to 1, seg logits [B,N], conf [B,C,K])."""
+        B, N, _ = points.shape
+        x = points.transpose(1, 2) * 10.0  # decimetres: unit-ish scale for the MLP
+        loc = self.local(x)
+        g = self.glob(loc).amax(2)
+        f_rgb = self.rgb(image)
+        gf = torch.cat([g, f_rgb], 1)
+        h = self.head(torch.cat([loc, gf.unsqueeze(2).expand(-1, -1, N)], 1))
+        off = self.offset(h).view(B, self.c, self.k, 3, N).permute(0, 1, 2, 4, 3) * 0.1
+        votes = points.view(B, 1, 1, N, 3) + off
+        seg = self.seg(h).squeeze(1)
+        logits = self.weight(h) + F.logsigmoid(seg).unsqueeze(1)
+        wts = torch.softmax(logits, 2)
+        conf = torch.sigmoid(self.conf(gf)).view(B, self.c, self.k)
+        return votes, wts, seg, conf
+
+    def forward(self, image: torch.Tensor, points: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        votes, wts, _, conf = self.forward_votes(image, points)
+        kp = (votes * wts.unsqueeze(2).unsqueeze(-1)).sum(3)
+        return kp, conf

@@ -1,0 +1,98 @@
+"""Train a bundled pose model: ``kp2d`` (RGB crop -> 2D box keypoints) or ``kp3d`` (RGB crop +
+depth points -> 3D box keypoints by point voting).
+
+    python -m training.train_pose --kind kp2d --data training/data/lmo_syn [--resume]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from torch.nn import functional as F
+from torch.utils.data import DataLoader
+
+from training.datasets import Cache, PoseSet, build_cache
+from training.nets import Keypoints2D, Keypoints3D
+from training.trainer import train
+
+CONFIGS = {
+    "kp2d": {"name": "lmo-kp2d", "size": 64, "padding": 1.2, "num_points": 0, "width": 16},
+    "kp3d": {"name": "lmo-kp3d", "size": 48, "padding": 1.2, "num_points": 256, "width": 16},
+}
+
+
+def _rows(x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
+    return x[torch.arange(len(cls)), cls]
+
+
+def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    kp, conf = model(batch["image"])
+    kp, conf = _rows(kp, batch["cls"]), _rows(conf, batch["cls"])
+    err = (kp - batch["kp2d"]).norm(dim=-1)
+    l_kp = F.smooth_l1_loss(kp, batch["kp2d"], beta=0.02, reduction="none").sum(-1).mean()
+    l_conf = F.binary_cross_entropy(conf, torch.exp(-err.detach() / 0.03))
+    return l_kp + 0.1 * l_conf, {"kp": float(l_kp), "err": float(err.mean()),
+                                 "conf": float(l_conf)}
+
+
+def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"])
+    cls = batch["cls"]
+    votes, wts, conf = _rows(votes, cls), _rows(wts, cls), _rows(conf, cls)   # [B,K,N,3] [B,N]
+    target = batch["kp3d"]                                                    # [B,K,3]
+    on = batch["point_on_obj"]                                                # [B,N]
+    kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
+    err = (kp - target).norm(dim=-1)
+    l_kp = F.smooth_l1_loss(kp * 100, target * 100, reduction="none").sum(-1).mean()
+    vote_err = F.smooth_l1_loss(votes * 100, target.unsqueeze(2).expand_as(votes) * 100,
+                                reduction="none").sum(-1).mean(1)             # [B,N]
+    l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
+    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    l_conf = F.binary_cross_entropy(conf, torch.exp(-err.detach() / 0.01))
+    loss = l_kp + 0.5 * l_vote + l_seg + 0.1 * l_conf
+    return loss, {"kp": float(l_kp), "vote": float(l_vote), "seg": float(l_seg),
+                  "err_mm": float(err.mean() * 1000)}
+
+
+def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
+    cfg = CONFIGS[kind]
+    w = width or cfg["width"]
+    if kind == "kp2d":
+        return Keypoints2D(size=cfg["size"], width=w)
+    return Keypoints3D(size=cfg["size"], width=w)
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Train a bundled pose model")
+    ap.add_argument("--kind", choices=sorted(CONFIGS), required=True)
+    ap.add_argument("--data", default="training/data/lmo_syn")
+    ap.add_argument("--split", default="train")
+    ap.add_argument("--epochs", type=int, default=15)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-minutes", type=float, default=1e9)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    cfg = CONFIGS[a.kind]
+    cache = Cache(build_cache(f"{a.data}/{a.split}", f"{a.data}/cache_{a.split}"))
+    ds = PoseSet(cache, cfg["size"], cfg["padding"], cfg["num_points"], augment=True, seed=a.seed)
+    model = build_model(a.kind)
+    loss_fn = kp2d_loss if a.kind == "kp2d" else kp3d_loss
+
+    def loader(epoch: int) -> DataLoader:
+        ds.epoch = epoch
+        g = torch.Generator().manual_seed(a.seed * 1000 + epoch)
+        return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True, generator=g)
+
+    train(cfg["name"], model, loader, loss_fn, a.epochs, a.lr, a.max_minutes, a.resume,
+          len(ds) // a.batch, extra={**cfg, "frames": len(cache.rgb), "crops": len(ds),
+                                     "data": a.data, "seed": a.seed, "batch": a.batch})
+
+
+if __name__ == "__main__":
+    main()

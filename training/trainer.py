@@ -1,0 +1,88 @@
+"""A small resumable training loop: AdamW, cosine learning rate, checkpoints every epoch and at
+a wall-time limit (so `make models` can be split over several sessions)."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from training.paths import CKPT_DIR
+
+
+def load_checkpoint(path: Path, model: nn.Module,
+                    opt: torch.optim.Optimizer | None = None) -> dict:
+    """Load weights (and optimiser state) in place; returns the checkpoint's bookkeeping."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    model.load_state_dict(ck["model"])
+    if opt is not None and "opt" in ck:
+        opt.load_state_dict(ck["opt"])
+    return ck
+
+
+def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterable],
+          loss_fn: Callable[[nn.Module, object], tuple[torch.Tensor, dict[str, float]]],
+          epochs: int, lr: float, max_minutes: float, resume: bool,
+          steps_per_epoch: int, extra: dict | None = None) -> dict:
+    """Train until ``epochs`` are done or ``max_minutes`` pass; save ``CKPT_DIR/name.pt``.
+
+    Returns the bookkeeping dict (epoch, step, wall_s, history, done).
+    """
+    CKPT_DIR.mkdir(parents=True, exist_ok=True)
+    path = CKPT_DIR / f"{name}.pt"
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    state = {"epoch": 0, "step": 0, "wall_s": 0.0, "history": [], "done": False}
+    if resume and path.exists():
+        ck = load_checkpoint(path, model, opt)
+        state.update({k: ck[k] for k in ("epoch", "step", "wall_s", "history")})
+        print(f"[{name}] resumed at epoch {state['epoch']}", file=sys.stderr)
+    total_steps = max(epochs * steps_per_epoch, 1)
+    t_start = time.time()
+    wall0 = state["wall_s"]
+
+    def save() -> None:
+        state["wall_s"] = wall0 + time.time() - t_start
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), **state,
+                    "extra": extra or {}}, path)
+
+    stop = False
+    while state["epoch"] < epochs and not stop:
+        model.train()
+        sums: dict[str, float] = {}
+        n = 0
+        t_ep = time.time()
+        for batch in loader_for_epoch(state["epoch"]):
+            frac = min(state["step"] / total_steps, 1.0)
+            warm = min(1.0, (state["step"] + 1) / 200)
+            for g in opt.param_groups:
+                g["lr"] = lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
+            loss, parts = loss_fn(model, batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            state["step"] += 1
+            n += 1
+            for k, v in parts.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if n % 50 == 0:
+                msg = " ".join(f"{k}={v / n:.4f}" for k, v in sums.items())
+                print(f"[{name}] ep {state['epoch']} it {n}/{steps_per_epoch} {msg} "
+                      f"({(time.time() - t_ep) / n:.2f} s/it)", file=sys.stderr, flush=True)
+            if (time.time() - t_start) / 60 > max_minutes:
+                stop = True
+                break
+        if not stop:
+            state["epoch"] += 1
+            state["history"].append({k: v / max(n, 1) for k, v in sums.items()})
+        save()
+        print(f"[{name}] epoch {state['epoch']} saved "
+              f"({state['wall_s']:.0f} s total)", file=sys.stderr, flush=True)
+    state["done"] = state["epoch"] >= epochs
+    save()
+    return state
