@@ -51,10 +51,11 @@ def _cpu_model() -> str:
 
 def _medians_us(
     fn: Callable[[], object], *, min_time_s: float = 1.0, max_reps: int = 20000
-) -> tuple[float, float]:
-    """Median wall and thread-CPU time of one call, microseconds, after a warm-up, over at least
-    20 calls and until ``min_time_s`` or ``max_reps``. On a shared machine the CPU time is the
-    steadier figure (the wall time includes waiting for a core)."""
+) -> tuple[float, float, float]:
+    """Median wall time, median thread-CPU time and minimum wall time of one call, microseconds,
+    after a warm-up, over at least 20 calls and until ``min_time_s`` or ``max_reps``. On a shared
+    machine the CPU time and the minimum are the steadier figures (the median wall time includes
+    waiting for a core)."""
     for _ in range(3):
         fn()
     wall, cpu = [], []
@@ -64,7 +65,7 @@ def _medians_us(
         fn()
         wall.append(time.perf_counter() - t0)
         cpu.append(time.thread_time() - c0)
-    return statistics.median(wall) * 1e6, statistics.median(cpu) * 1e6
+    return statistics.median(wall) * 1e6, statistics.median(cpu) * 1e6, min(wall) * 1e6
 
 
 def _pose(seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +191,7 @@ def main() -> None:
     print(f"# python {platform.python_version()}, numpy {np.__version__}, "
           f"opencv {cv2.__version__}, scipy {scipy.__version__}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")  # fmt: skip
-    print("# solver median_us (wall clock; cpu_us = median thread CPU time)")
+    print("# solver median_us  (wall clock; cpu_us: median thread CPU time; min_us: fastest call)")
     only = set(sys.argv[1:])
     for name, make in BENCHES:
         if only and name not in only:
@@ -198,8 +199,8 @@ def main() -> None:
         fn = make()
         if fn is None:
             continue  # e.g. metrics.py with add_s not there yet
-        wall_us, cpu_us = _medians_us(fn)
-        print(f"{name} {wall_us:.1f} cpu_us={cpu_us:.1f}", flush=True)
+        wall_us, cpu_us, min_us = _medians_us(fn)
+        print(f"{name} {wall_us:.1f} cpu_us={cpu_us:.1f} min_us={min_us:.1f}", flush=True)
 
 
 if __name__ == "__main__":

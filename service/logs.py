@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+import contextvars
 import json
 import logging
 import sys
 import time
+
+# set per request by the request-id middleware; read by every log record made meanwhile
+request_id_var: contextvars.ContextVar[str | None] = contextvars.ContextVar(
+    "request_id", default=None
+)
 
 
 class JsonFormatter(logging.Formatter):
@@ -17,7 +23,10 @@ class JsonFormatter(logging.Formatter):
             "logger": record.name,
             "msg": record.getMessage(),
         }
-        for key in ("request_id", "route", "status", "duration_ms"):
+        rid = getattr(record, "request_id", None) or request_id_var.get()
+        if rid:
+            entry["request_id"] = rid
+        for key in ("method", "route", "status", "duration_ms"):
             if hasattr(record, key):
                 entry[key] = getattr(record, key)
         if record.exc_info:

@@ -45,6 +45,16 @@ class LimitSettings(BaseModel):
 class FetchSettings(BaseModel):
     connect_timeout_s: float = Field(default=3.0, gt=0)
     read_timeout_s: float = Field(default=10.0, gt=0)
+    total_timeout_s: float = Field(default=20.0, gt=0)
+    allowed_content_types: list[str] = Field(
+        default_factory=lambda: [
+            "image/png",
+            "image/jpeg",
+            "image/jpg",
+            "application/octet-stream",
+            "application/x-npy",
+        ]
+    )
     max_bytes: int = Field(default=20 * 1024 * 1024, ge=1)
     max_redirects: int = Field(default=3, ge=0)
     allow_hosts: list[str] = Field(default_factory=list)

@@ -149,13 +149,16 @@ def jitter_box(rng: np.random.Generator, box: np.ndarray, amount: float) -> np.n
 class PoseSet(Dataset):
     """Crops (and depth points) of single instances with their keypoint targets.
 
-    Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised, kp3d [K,3] metres minus the
-    point centroid, points [N,3], point_on_obj [N] (float 0/1).
+    Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised, and with mask_size the
+    visible mask of the crop [mask_size, mask_size] (float 0/1); with num_points also kp3d [K,3]
+    metres minus the point centroid, points [N,3], point_on_obj [N] (float 0/1).
     """
 
     def __init__(self, cache: Cache, size: int, padding: float, num_points: int, augment: bool,
-                 seed: int = 0, min_visib: float = 0.2, jitter: float = 0.15) -> None:
+                 seed: int = 0, min_visib: float = 0.2, jitter: float = 0.15,
+                 mask_size: int = 0) -> None:
         self.c, self.size, self.pad, self.n = cache, size, padding, num_points
+        self.mask_size = mask_size
         self.augment, self.seed, self.jitter = augment, seed, jitter
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
@@ -186,6 +189,10 @@ class PoseSet(Dataset):
         out = {"image": torch.from_numpy(normalise(crop)),
                "cls": torch.tensor(int(row["cls"])),
                "kp2d": torch.from_numpy(kp2d.astype(np.float32))}
+        if self.mask_size:
+            lab = (np.asarray(self.c.inst[f]) == row["k"] + 1).astype(np.uint8) * 255
+            m = crop_square(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
+            out["mask"] = torch.from_numpy((m > 127).astype(np.float32))
         if self.n > 0:
             depth = np.asarray(self.c.depth[f])
             pts, c, v, u = box_points(depth, K, box, self.n, rng if self.augment else None)

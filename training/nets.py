@@ -87,29 +87,58 @@ class Detector(nn.Module):
 
 
 class Keypoints2D(nn.Module):
-    """RGB crop [B,3,S,S] -> keypoints [B,C,K,2] crop-normalised, confidence [B,C,K] in 0..1."""
+    """RGB crop [B,3,S,S] -> keypoints [B,C,K,2] crop-normalised, confidence [B,C,K] in 0..1.
 
-    def __init__(self, size: int = 96, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
-                 width: int = 24) -> None:
+    A small encoder-decoder predicts, at every cell of a stride-4 map, an offset from the cell to
+    each keypoint and a vote weight; a keypoint is the weighted mean of its votes (translation
+    equivariant, so it learns from far fewer samples than a global regressor). Confidence is
+    exp(-spread / 0.05) of the weighted votes.
+    """
+
+    def __init__(self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
+                 width: int = 16) -> None:
         super().__init__()
         w = width
-        self.c, self.k = num_classes, num_kp
-        self.features = nn.Sequential(
-            conv_bn(3, w, 3, 2), Residual(w),
-            stage(w, 2 * w, 2), stage(2 * w, 4 * w, 2), stage(4 * w, 6 * w, 1),
-            conv_bn(6 * w, 32, 1))
-        cells = (size // 16) ** 2
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(32 * cells, 512), nn.ReLU(inplace=True),
-                                nn.Dropout(0.1))
-        self.kp = nn.Linear(512, num_classes * num_kp * 2)
-        self.conf = nn.Linear(512, num_classes * num_kp)
-        nn.init.zeros_(self.kp.bias)
+        self.c, self.k, self.size = num_classes, num_kp, size
+        self.s2 = nn.Sequential(conv_bn(3, w, 3, 2), Residual(w))           # /2
+        self.s4 = stage(w, 2 * w, 1)                                           # /4
+        self.s8 = stage(2 * w, 4 * w, 2)                                       # /8
+        self.s16 = stage(4 * w, 6 * w, 2)                                      # /16
+        self.up8 = conv_bn(6 * w + 4 * w, 4 * w, 1)
+        self.up4 = conv_bn(4 * w + 2 * w, 4 * w, 1)
+        self.refine = Residual(4 * w)
+        self.offset = nn.Conv2d(4 * w, num_classes * num_kp * 2, 1)
+        self.weight = nn.Conv2d(4 * w, num_classes, 1)
+        self.seg = nn.Conv2d(4 * w, 1, 1)
+        g = size // 4
+        centres = (torch.arange(g, dtype=torch.float32) + 0.5) / g
+        self.register_buffer("grid_x", centres.view(1, g).expand(g, g).reshape(1, 1, 1, -1))
+        self.register_buffer("grid_y", centres.view(g, 1).expand(g, g).reshape(1, 1, 1, -1))
+
+    def forward_votes(self, image: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(votes [B,C,K,M,2] crop-normalised, weights [B,C,M] summing to 1, seg [B,M]);
+        M = (S/4)^2 cells, row-major."""
+        f4 = self.s4(self.s2(image))
+        f8 = self.s8(f4)
+        f16 = self.s16(f8)
+        u8 = self.up8(torch.cat([f8, F.interpolate(f16, size=f8.shape[-2:])], 1))
+        u4 = self.refine(self.up4(torch.cat([f4, F.interpolate(u8, size=f4.shape[-2:])], 1)))
+        B = image.shape[0]
+        off = self.offset(u4).flatten(2).view(B, self.c, self.k, 2, -1)
+        vx = self.grid_x + off[:, :, :, 0]
+        vy = self.grid_y + off[:, :, :, 1]
+        votes = torch.stack([vx, vy], -1)
+        seg = self.seg(u4).flatten(1)
+        logits = self.weight(u4).flatten(2) + F.logsigmoid(seg).unsqueeze(1)
+        return votes, torch.softmax(logits, 2), seg
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = self.fc(self.features(image))
-        kp = self.kp(h).view(-1, self.c, self.k, 2) + 0.5
-        conf = torch.sigmoid(self.conf(h)).view(-1, self.c, self.k)
-        return kp, conf
+        votes, wts, _ = self.forward_votes(image)
+        w = wts.unsqueeze(2).unsqueeze(-1)
+        kp = (votes * w).sum(3)
+        spread = ((votes - kp.unsqueeze(3)) ** 2 * w).sum(3).sum(-1).clamp(min=1e-12).sqrt()
+        return kp, torch.exp(-spread / 0.05)
 
 
 class Keypoints3D(nn.Module):
@@ -138,9 +167,11 @@ class Keypoints3D(nn.Module):
         self.seg = nn.Conv1d(128, 1, 1)
         self.conf = nn.Linear(256 + 8 * w, num_classes * num_kp)
 
-    def forward_votes(self, image: torch.Tensor, points: torch.Tensor
+    def forward_votes(self, image: torch.Tensor, points: torch.Tensor,
+                      cls: torch.Tensor | None = None
                       ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(votes [B,C,K,N,3] m, weights [B,C,N] summing to 1, seg logits [B,N], conf [B,C,K])."""
+        """(votes [B,C,K,N,3] m, weights [B,C,N] summing to 1, seg logits [B,N], conf [B,C,K]);
+        with ``cls`` [B] only that class's row (C = 1), which is cheaper for training."""
         B, N, _ = points.shape
         x = points.transpose(1, 2) * 10.0  # decimetres: unit-ish scale for the MLP
         loc = self.local(x)
@@ -148,12 +179,15 @@ class Keypoints3D(nn.Module):
         f_rgb = self.rgb(image)
         gf = torch.cat([g, f_rgb], 1)
         h = self.head(torch.cat([loc, gf.unsqueeze(2).expand(-1, -1, N)], 1))
-        off = self.offset(h).view(B, self.c, self.k, 3, N).permute(0, 1, 2, 4, 3) * 0.1
-        votes = points.view(B, 1, 1, N, 3) + off
+        off = self.offset(h).view(B, self.c, self.k, 3, N)
         seg = self.seg(h).squeeze(1)
         logits = self.weight(h) + F.logsigmoid(seg).unsqueeze(1)
-        wts = torch.softmax(logits, 2)
         conf = torch.sigmoid(self.conf(gf)).view(B, self.c, self.k)
+        if cls is not None:
+            rows = torch.arange(B)
+            off, logits, conf = off[rows, cls, None], logits[rows, cls, None], conf[rows, cls, None]
+        votes = points.view(B, 1, 1, N, 3) + off.permute(0, 1, 2, 4, 3) * 0.1
+        wts = torch.softmax(logits, 2)
         return votes, wts, seg, conf
 
     def forward(self, image: torch.Tensor, points: torch.Tensor

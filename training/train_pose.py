@@ -17,7 +17,8 @@ from training.nets import Keypoints2D, Keypoints3D
 from training.trainer import train
 
 CONFIGS = {
-    "kp2d": {"name": "lmo-kp2d", "size": 64, "padding": 1.2, "num_points": 0, "width": 16},
+    "kp2d": {"name": "lmo-kp2d", "size": 64, "padding": 1.2, "num_points": 0, "width": 16,
+             "mask_size": 16},
     "kp3d": {"name": "lmo-kp3d", "size": 48, "padding": 1.2, "num_points": 256, "width": 16},
 }
 
@@ -27,19 +28,27 @@ def _rows(x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
 
 
 def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-    kp, conf = model(batch["image"])
-    kp, conf = _rows(kp, batch["cls"]), _rows(conf, batch["cls"])
-    err = (kp - batch["kp2d"]).norm(dim=-1)
-    l_kp = F.smooth_l1_loss(kp, batch["kp2d"], beta=0.02, reduction="none").sum(-1).mean()
-    l_conf = F.binary_cross_entropy(conf, torch.exp(-err.detach() / 0.03))
-    return l_kp + 0.1 * l_conf, {"kp": float(l_kp), "err": float(err.mean()),
-                                 "conf": float(l_conf)}
+    votes, wts, seg = model.forward_votes(batch["image"])
+    cls = batch["cls"]
+    votes, wts = _rows(votes, cls), _rows(wts, cls)          # [B,K,M,2], [B,M]
+    target = batch["kp2d"]                                   # [B,K,2]
+    on = batch["mask"].flatten(1)                            # [B,M]
+    kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
+    err = (kp - target).norm(dim=-1)
+    l_kp = F.smooth_l1_loss(kp * 10, target * 10, reduction="none").sum(-1).mean()
+    vote_err = F.smooth_l1_loss(votes * 10, target.unsqueeze(2).expand_as(votes) * 10,
+                                reduction="none").sum(-1).mean(1)        # [B,M]
+    l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
+    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    loss = l_kp + 0.5 * l_vote + l_seg
+    return loss, {"kp": float(l_kp), "vote": float(l_vote), "seg": float(l_seg),
+                  "err": float(err.mean())}
 
 
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-    votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"])
     cls = batch["cls"]
-    votes, wts, conf = _rows(votes, cls), _rows(wts, cls), _rows(conf, cls)   # [B,K,N,3] [B,N]
+    votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
+    votes, wts, conf = votes[:, 0], wts[:, 0], conf[:, 0]                     # [B,K,N,3] [B,N]
     target = batch["kp3d"]                                                    # [B,K,3]
     on = batch["point_on_obj"]                                                # [B,N]
     kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
@@ -63,6 +72,10 @@ def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
     return Keypoints3D(size=cfg["size"], width=w)
 
 
+def _detach_loss_parts(parts: dict) -> dict[str, float]:
+    return {k: float(v) for k, v in parts.items()}
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train a bundled pose model")
     ap.add_argument("--kind", choices=sorted(CONFIGS), required=True)
@@ -80,7 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     torch.manual_seed(a.seed)
     cfg = CONFIGS[a.kind]
     cache = Cache(build_cache(f"{a.data}/{a.split}", f"{a.data}/cache_{a.split}"))
-    ds = PoseSet(cache, cfg["size"], cfg["padding"], cfg["num_points"], augment=True, seed=a.seed)
+    ds = PoseSet(cache, cfg["size"], cfg["padding"], cfg["num_points"], augment=True, seed=a.seed,
+                 mask_size=cfg.get("mask_size", 0))
     model = build_model(a.kind)
     loss_fn = kp2d_loss if a.kind == "kp2d" else kp3d_loss
 

@@ -102,14 +102,7 @@ def create_app(
     app.state.settings = settings
     app.state.runtime = rt
     app.state.metrics = metrics
-    app.state.fetcher = fetcher or UrlFetcher(
-        connect_timeout_s=settings.fetch.connect_timeout_s,
-        read_timeout_s=settings.fetch.read_timeout_s,
-        max_bytes=settings.fetch.max_bytes,
-        allow_hosts=settings.fetch.allow_hosts,
-        allow_networks=settings.fetch.allow_networks,
-        max_redirects=settings.fetch.max_redirects,
-    )
+    app.state.fetcher = fetcher or UrlFetcher.from_settings(settings.fetch)
     app.add_exception_handler(SextantError, sextant_error_handler)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_exception_handler(StarletteHTTPException, http_error_handler)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hmac
+import logging
 import re
 import time
 import uuid
@@ -11,12 +12,15 @@ from typing import Any
 
 from service.api.problems import problem_for
 from service.errors import PayloadTooLarge, Unauthorized
+from service.logs import request_id_var
 
 Scope = MutableMapping[str, Any]
 Message = MutableMapping[str, Any]
 Receive = Callable[[], Awaitable[Message]]
 Send = Callable[[Message], Awaitable[None]]
 ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+access_log = logging.getLogger("sextant.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
 OPEN_PATHS = frozenset({"/healthz", "/readyz"})
@@ -54,8 +58,21 @@ class MetricsMiddleware:
             await self.app(scope, receive, send_observed)
         finally:
             route = getattr(scope.get("route"), "path", None) or "unmatched"
+            seconds = time.monotonic() - started
             self.metrics.requests.labels(route, str(status)).inc()
-            self.metrics.request_latency.labels(route).observe(time.monotonic() - started)
+            self.metrics.request_latency.labels(route).observe(seconds)
+            access_log.info(
+                "%s %s %d",
+                scope.get("method"),
+                route,
+                status,
+                extra={
+                    "method": scope.get("method"),
+                    "route": route,
+                    "status": status,
+                    "duration_ms": round(seconds * 1000.0, 3),
+                },
+            )
 
 
 class RequestIdMiddleware:
@@ -71,13 +88,17 @@ class RequestIdMiddleware:
         given = _header(scope, b"x-request-id")
         rid = given if given and _REQUEST_ID.match(given) else uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = rid
+        token = request_id_var.set(rid)
 
         async def send_with_id(message: Message) -> None:
             if message["type"] == "http.response.start":
                 message.setdefault("headers", []).append((b"x-request-id", rid.encode()))
             await send(message)
 
-        await self.app(scope, receive, send_with_id)
+        try:
+            await self.app(scope, receive, send_with_id)
+        finally:
+            request_id_var.reset(token)
 
 
 class BodyLimitMiddleware:

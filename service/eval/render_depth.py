@@ -27,6 +27,7 @@ _MAX_CANDIDATES = 2_000_000
 
 def _rasterise_chunk(
     zbuf: NDArray[np.float64],
+    origin: tuple[int, int],
     uv: NDArray[np.float64],
     z: NDArray[np.float64],
     x0: NDArray[np.int64],
@@ -55,8 +56,9 @@ def _rasterise_chunk(
     zt = z[tri[inside]]
     inv_z = l0[inside] / zt[:, 0] + l1[inside] / zt[:, 1] + l2[inside] / zt[:, 2]
     depth = 1.0 / inv_z
+    # zbuf is the window of the image starting at pixel origin = (x, y).
     w = zbuf.shape[1]
-    flat = py[inside].astype(np.int64) * w + px[inside].astype(np.int64)
+    flat = (py[inside].astype(np.int64) - origin[1]) * w + px[inside].astype(np.int64) - origin[0]
     np.minimum.at(zbuf.reshape(-1), flat, depth)
 
 
@@ -95,9 +97,9 @@ def render_depth(
     Kp = as_intrinsics(K)
     R = as_matrix(R_cam_from_obj, (3, 3), "R_cam_from_obj")
     t = as_vector(t_cam_from_obj_mm, 3, "t_cam_from_obj_mm")
-    zbuf = np.full((height, width), np.inf)
+    out = np.zeros((height, width), np.float32)
     if F.size == 0:
-        return np.zeros((height, width), np.float32)
+        return out
 
     cam = V @ R.T + t
     z_tri = cam[F, 2]  # (F, 3)
@@ -118,6 +120,11 @@ def render_depth(
     nx = x1[ok].astype(np.int64) - x0i + 1
     ny = y1[ok].astype(np.int64) - y0i + 1
     counts = nx * ny
+    if len(counts) == 0:
+        return out
+    # The z-buffer covers only the window the visible triangles' boxes span.
+    ox, oy = int(x0i.min()), int(y0i.min())
+    zbuf = np.full((int((y0i + ny).max()) - oy, int((x0i + nx).max()) - ox), np.inf)
     # Chunk boundaries so that each chunk holds at most _MAX_CANDIDATES candidate pixels
     # (a single triangle larger than that is a chunk of its own).
     csum = np.cumsum(counts)
@@ -127,7 +134,8 @@ def render_depth(
         end = int(np.searchsorted(csum, base + _MAX_CANDIDATES, side="right"))
         end = max(end, start + 1)
         sl = slice(start, end)
-        _rasterise_chunk(zbuf, uv[sl], z_tri[sl], x0i[sl], y0i[sl], nx[sl], ny[sl])
+        _rasterise_chunk(zbuf, (ox, oy), uv[sl], z_tri[sl], x0i[sl], y0i[sl], nx[sl], ny[sl])
         start = end
     zbuf[np.isinf(zbuf)] = 0.0
-    return zbuf.astype(np.float32)
+    out[oy : oy + zbuf.shape[0], ox : ox + zbuf.shape[1]] = zbuf
+    return out

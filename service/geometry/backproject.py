@@ -101,24 +101,26 @@ def _backproject(
                 f"mask must have the depth's shape {d.shape}, got {mk.shape}", field="mask"
             )
         valid &= mk[y0:y1, x0:x1].astype(bool, copy=False).reshape(-1)
-    idx = np.flatnonzero(valid)
-    z_m = z_all[idx]
-    fx, s, cx = (float(x) for x in Km[0])
+    fx, skew, cx = (float(x) for x in Km[0])
     fy, cy = float(Km[1, 1]), float(Km[1, 2])
-    # normalised image coordinates of each column / row (skew folded into x)
+    # normalised image coordinates of each column / row; skew is folded into x
     y_row = (np.arange(y0, y1, dtype=np.float32) - np.float32(cy)) * np.float32(1.0 / fy)
     x_col = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx)) * np.float32(1.0 / fx)
-    x_n = np.subtract.outer(np.float32(s / fx) * -y_row, -x_col).reshape(-1)
-    pts = np.empty((z_m.size, 3), dtype=np.float32)
-    np.multiply(x_n[idx], z_m, out=pts[:, 0])
-    np.multiply(np.repeat(y_row, w)[idx], z_m, out=pts[:, 1])
-    pts[:, 2] = z_m
+    x_n = x_col[None, :] if skew == 0.0 else x_col[None, :] - np.float32(skew / fx) * y_row[:, None]
+    # Fill a dense (h, w, 3) array and keep the valid rows with one np.compress: much faster in
+    # numpy than np.nonzero plus per-coordinate gathers.
+    z2d = z_all.reshape(h, w)
+    dense = np.empty((h, w, 3), dtype=np.float32)
+    np.multiply(z2d, x_n, out=dense[..., 0])
+    np.multiply(z2d, y_row[:, None], out=dense[..., 1])
+    dense[..., 2] = z2d
+    pts = np.compress(valid, dense.reshape(-1, 3), axis=0)
     if not with_pixels:
         return pts, None
-    rows_cols = np.divmod(idx.astype(np.int32), np.int32(max(w, 1)))
-    uv = np.empty((z_m.size, 2), dtype=np.int32)
-    np.add(rows_cols[1], x0, out=uv[:, 0])
-    np.add(rows_cols[0], y0, out=uv[:, 1])
+    grid = np.empty((h, w, 2), dtype=np.int32)
+    grid[..., 0] = np.arange(x0, x1, dtype=np.int32)[None, :]
+    grid[..., 1] = np.arange(y0, y1, dtype=np.int32)[:, None]
+    uv = np.compress(valid, grid.reshape(-1, 2), axis=0)
     return pts, uv
 
 

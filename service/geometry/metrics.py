@@ -20,7 +20,10 @@ Sources:
 
 from __future__ import annotations
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
@@ -35,6 +38,7 @@ __all__ = [
     "add",
     "add_s",
     "add_or_adds",
+    "model_tree",
     "auc_add",
     "projection_error_2d",
     "rotation_error_deg",
@@ -84,6 +88,28 @@ def add(
     return float(np.sqrt(np.einsum("ij,ij->i", d, d)).mean())
 
 
+_TREES: OrderedDict[tuple[int, bytes], cKDTree] = OrderedDict()
+_TREES_LOCK = threading.Lock()
+_TREES_MAX = 16
+
+
+def model_tree(pts_mm: ArrayLike) -> cKDTree:
+    """A KD-tree over model points (N, 3) mm, cached (LRU, 16 models) by a digest of their bytes."""
+    pts = np.ascontiguousarray(as_points(pts_mm, 3, "pts_mm"))
+    key = (len(pts), hashlib.blake2b(pts.tobytes(), digest_size=16).digest())
+    with _TREES_LOCK:
+        tree = _TREES.get(key)
+        if tree is not None:
+            _TREES.move_to_end(key)
+            return tree
+    tree = cKDTree(pts)
+    with _TREES_LOCK:
+        _TREES[key] = tree
+        while len(_TREES) > _TREES_MAX:
+            _TREES.popitem(last=False)
+    return tree
+
+
 def add_s(
     R_est: ArrayLike,
     t_est: ArrayLike,
@@ -99,14 +125,15 @@ def add_s(
     (bop_toolkit ``pose_error.adi``; Hinterstoisser et al. 2012). Distances are invariant under a
     common rigid motion, so the nearest-neighbour query runs in the object frame: the true-pose
     points are mapped by ``R_est^T (. - t_est)`` and looked up in a KD-tree over ``pts_mm`` itself.
-    That tree depends only on the model, so callers that score many poses pass ``tree =
-    cKDTree(pts_mm)`` once; without it one is built per call.
+    That tree depends only on the model: callers that score many poses may pass ``tree =
+    cKDTree(pts_mm)``; without it the tree comes from :func:`model_tree`, a small cache keyed by
+    the points' content (so mutating the array is safe).
     """
     Re, te_ = _pose(R_est, t_est, "est")
     Rg, tg = _pose(R_gt, t_gt, "gt")
     pts = as_points(pts_mm, 3, "pts_mm")
     if tree is None:
-        tree = cKDTree(pts)
+        tree = model_tree(pts)
     elif tree.n != len(pts) or tree.m != 3:
         raise ShapeError("tree must be built over pts_mm", field="tree")
     # x_gt in the estimated object's frame: R_est^T (R_gt x + t_gt - t_est).

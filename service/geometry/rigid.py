@@ -73,8 +73,8 @@ def _fit(
         Sc = S - mu_s
         Dc = D - mu_d
         H = Sc.T @ (Dc * w[:, None])
-    sv, U, Vt = cv2.SVDecomp(H)
-    sv = sv.ravel()
+    sv_arr, U, Vt = cv2.SVDecomp(H)
+    sv = sv_arr.ravel().tolist()
     if not sv[0] > 0 or sv[1] < _RANK_RATIO * sv[0]:
         raise DegenerateInput(
             "points are collinear or coincide: rotation is undetermined", field="src"
@@ -89,10 +89,18 @@ def _fit(
     if with_scale:
         var_s = float((Sc * Sc).sum()) if w is None else float(w @ (Sc * Sc).sum(axis=1))
         scale = (sv[0] + sv[1] + (-sv[2] if flip else sv[2])) / var_s
-    t = mu_d - scale * (R @ mu_s)
-    res = scale * (Sc @ R.T) - Dc  # residuals are translation-invariant: use the centred sets
-    e2 = (res * res).sum(axis=1)
-    mse = float(e2.sum()) / n if w is None else float(w @ e2) / wsum
+    # residuals are translation-invariant: use the centred sets
+    if with_scale:
+        t = mu_d - scale * (R @ mu_s)
+        res = scale * (Sc @ R.T) - Dc
+    else:
+        t = mu_d - R @ mu_s
+        res = Sc @ R.T
+        res -= Dc
+    if w is None:
+        mse = float(np.vdot(res, res)) / n
+    else:
+        mse = float(w @ np.einsum("ij,ij->i", res, res)) / wsum
     return R, t, float(scale), math.sqrt(max(mse, 0.0))
 
 

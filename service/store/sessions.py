@@ -108,7 +108,8 @@ def _check_side(
             )
         if len(got.shape) != len(spec.shape):
             raise ManifestError(
-                f"rank {len(spec.shape)} declared, the graph's {spec.name!r} has rank {len(got.shape)}",
+                f"rank {len(spec.shape)} declared, the graph's {spec.name!r} has "
+                f"rank {len(got.shape)}",
                 path=path,
                 field=f"{field}.shape",
             )
@@ -121,7 +122,8 @@ def _check_side(
                 )
             if axis == 0 and isinstance(have, int) and have > 0:
                 raise ManifestError(
-                    f"the graph's batch axis of {spec.name!r} is fixed to {have}; export it dynamic",
+                    f"the graph's batch axis of {spec.name!r} is fixed to {have}; "
+                    "export it dynamic",
                     path=path,
                     field=f"{field}.shape",
                 )

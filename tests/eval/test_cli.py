@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import httpx
@@ -179,11 +180,21 @@ def test_cli_url_run_end_to_end(
     assert scores["per_object"]["1"]["n_targets"] == 3
 
 
-def test_inprocess_estimator_reports_missing_module() -> None:
-    try:
-        import service.pipeline.inprocess  # noqa: F401
-    except ImportError:
-        with pytest.raises(EstimatorUnavailable, match="--url"):
-            inprocess_estimator("model_store", "lmo")
-    else:
-        pytest.skip("service.pipeline.inprocess exists")
+def test_inprocess_estimator_reports_missing_module(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "service.pipeline.inprocess", None)  # import fails
+    with pytest.raises(EstimatorUnavailable, match="--url"):
+        inprocess_estimator("model_store", "lmo")
+
+
+def test_http_estimator_retries_overload() -> None:
+    calls = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        calls.append(1)
+        if len(calls) < 3:
+            return httpx.Response(503, headers={"Retry-After": "0"}, json={"detail": "busy"})
+        return httpx.Response(200, json={"poses": [], "timings_ms": {}})
+
+    est = http_estimator("http://sextant.test", transport=httpx.MockTransport(handler))
+    assert est(b"x", None, {}) == []
+    assert len(calls) == 3

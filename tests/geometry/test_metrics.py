@@ -240,3 +240,18 @@ def test_vsd_matches_full_frame_reference() -> None:
         taus = [0.05, 0.1, 0.3, 0.5]
         got = m.vsd(est, gt, test, 15.0, taus, True, 100.0, K=Kd)
         np.testing.assert_allclose(got, _vsd_reference(est, gt, test, 15.0, taus, 100.0, Kd))
+
+
+def test_model_tree_cache_follows_content() -> None:
+    pts = np.random.default_rng(5).normal(size=(50, 3))
+    tree = m.model_tree(pts)
+    assert m.model_tree(pts.copy()) is tree
+    moved = pts.copy()
+    moved[0] += 1.0
+    assert m.model_tree(moved) is not tree
+    # add_s without a tree uses the tree of the points it is given, before and after a change.
+    R, t = np.eye(3), np.array([0.0, 0.0, 500.0])
+    assert m.add_s(R, t + [1.0, 0, 0], R, t, pts) == pytest.approx(
+        np.linalg.norm((pts + [1.0, 0, 0])[None] - pts[:, None], axis=2).min(axis=1).mean()
+    )
+    assert m.add_s(R, t, R, t, moved) == 0.0
