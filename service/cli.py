@@ -96,7 +96,7 @@ def _models_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _optional_subcommand(sub: argparse._SubParsersAction, module: str, adder: str) -> None:  # type: ignore[type-arg]
+def _optional_subcommand(sub: Any, module: str, adder: str) -> None:
     try:
         mod = importlib.import_module(module)
     except ImportError:

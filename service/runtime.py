@@ -115,7 +115,7 @@ class Runtime:
         for name, batcher in self._batchers.items():
             job = batcher.warmup_job()
             for size in range(1, self.batch_configs[name].max_batch_size + 1):
-                results = self.workers[name].run_now([job] * size)  # type: ignore[list-item]
+                results = self.workers[name].run_now([job] * size)
                 errors = [r for r in results if isinstance(r, Exception)]
                 if errors and not isinstance(batcher, DetectorBatch):
                     raise errors[0]

@@ -29,12 +29,17 @@ from training.textures import random_background, random_texture
 
 WIDTH, HEIGHT = 640, 480
 N_DISTRACTOR_MESHES = 12
+# clutter profiles: (table spread radius range m, disc packing factor, floating occluder prob.)
+CLUTTER = {"sparse": ((0.15, 0.35), 0.8, 0.15), "dense": ((0.1, 0.3), 0.6, 0.3)}
 
 
 class FrameGenerator:
     """Owns one GL context with the LM-O meshes, a table and distractor primitives."""
 
-    def __init__(self) -> None:
+    def __init__(self, clutter: str = "dense") -> None:
+        if clutter not in CLUTTER:
+            raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
+        self.spread_range, self.packing, self.p_float = CLUTTER[clutter]
         cam = load_camera()
         self.K = camera_K(cam)
         self.r = Renderer(WIDTH, HEIGHT, self.K)
@@ -72,9 +77,9 @@ class FrameGenerator:
         obj_ids = [int(o) for o in rng.permutation(OBJ_IDS)[:n_obj]]
         n_dis = int(rng.integers(0, 7))
         dis_idx = [int(i) for i in rng.integers(0, len(self.distractors), size=n_dis)]
-        spread = rng.uniform(0.15, 0.35)
+        spread = rng.uniform(*self.spread_range)
         radii = [self.radius_m[o] for o in obj_ids] + [0.06] * n_dis
-        xys = sc.place_discs(rng, radii, spread)
+        xys = sc.place_discs(rng, radii, spread, self.packing)
         self.r.add_texture("table", random_texture(rng))
         draws: list[Draw] = [Draw("table", cam.R_cam_from_world, cam.t_cam_from_world_m, 0,
                                   color_gain=tuple(rng.uniform(0.7, 1.2, size=3)),
@@ -103,7 +108,7 @@ class FrameGenerator:
             key, p = self.distractors[di]
             R_w = sc.random_rotation(rng) if rng.uniform() < 0.5 else sc.rot_z(rng.uniform(0, 6.3))
             t_w = sc.rest_on_table(R_w, p, xy)
-            if rng.uniform() < 0.15:  # floating occluder nearer the camera
+            if rng.uniform() < self.p_float:  # floating occluder nearer the camera
                 t_w = t_w + np.array([0, 0, rng.uniform(0.05, 0.25)])
             col = tuple(rng.uniform(0.05, 1.0, size=3))
             draws.append(Draw(key, cam.R_cam_from_world @ R_w,
@@ -131,12 +136,12 @@ class FrameGenerator:
         return {"rgb": rgb, "depth_mm": depth_mm, "objects": objs}
 
 
-def _scene_worker(args: tuple[str, str, int, int, int, int]) -> int:
-    out, split, seed, scene_id, first, count = args
+def _scene_worker(args: tuple[str, str, int, int, int, int, str]) -> int:
+    out, split, seed, scene_id, first, count, clutter = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    gen = _WORKER.get("gen")
+    gen = _WORKER.get(clutter)
     if gen is None:
-        gen = _WORKER["gen"] = FrameGenerator()
+        gen = _WORKER[clutter] = FrameGenerator(clutter)
     sdir = Path(out) / split / f"{scene_id:06d}"
     for sub in ("rgb", "depth", "mask_visib"):
         (sdir / sub).mkdir(parents=True, exist_ok=True)
@@ -176,11 +181,14 @@ _WORKER: dict[str, FrameGenerator] = {}
 
 
 def generate(out: str | Path, split: str, frames: int, seed: int, workers: int = 1,
-             frames_per_scene: int = 100) -> None:
+             frames_per_scene: int = 100, clutter: str = "dense") -> None:
     """Write ``frames`` frames to ``out/split`` (BOP layout), printing progress to stderr."""
+    if clutter not in CLUTTER:
+        raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
     jobs = []
     for s, first in enumerate(range(0, frames, frames_per_scene)):
-        jobs.append((str(out), split, seed, s, first, min(frames_per_scene, frames - first)))
+        jobs.append((str(out), split, seed, s, first, min(frames_per_scene, frames - first),
+                     clutter))
     t0 = time.time()
     done = 0
     if workers <= 1:
@@ -206,8 +214,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--frames-per-scene", type=int, default=100)
+    ap.add_argument("--clutter", choices=sorted(CLUTTER), default="dense",
+                    help="dense: touching, mutually occluding objects (LM-O-like); sparse: "
+                         "objects mostly apart")
     a = ap.parse_args(argv)
-    generate(a.out, a.split, a.frames, a.seed, a.workers, a.frames_per_scene)
+    generate(a.out, a.split, a.frames, a.seed, a.workers, a.frames_per_scene, a.clutter)
 
 
 if __name__ == "__main__":

@@ -86,8 +86,10 @@ def sample_orientation(rng: np.random.Generator) -> np.ndarray:
 
 
 def place_discs(rng: np.random.Generator, radii: list[float], spread_m: float,
-                tries: int = 60) -> list[np.ndarray | None]:
-    """Non-overlapping disc centres (xy, metres) in a disc of radius spread_m; None if no room."""
+                packing: float = 0.6, tries: int = 60) -> list[np.ndarray | None]:
+    """Disc centres (xy, metres) in a disc of radius spread_m, None where there is no room; two
+    centres stay more than ``packing * (r1 + r2)`` apart (< 1: the objects touch and occlude
+    each other, as in LM-O)."""
     centres: list[np.ndarray] = []
     out: list[np.ndarray | None] = []
     used: list[float] = []
@@ -97,7 +99,8 @@ def place_discs(rng: np.random.Generator, radii: list[float], spread_m: float,
             cand = rng.uniform(-1, 1, size=2) * spread_m
             if np.linalg.norm(cand) > spread_m:
                 continue
-            if all(np.linalg.norm(cand - c) > 0.8 * (r + rc) for c, rc in zip(centres, used)):
+            if all(np.linalg.norm(cand - c) > packing * (r + rc)
+                   for c, rc in zip(centres, used, strict=True)):
                 pos = cand
                 break
         out.append(pos)

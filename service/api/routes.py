@@ -88,7 +88,7 @@ _POSE_BODY = {
 
 
 def _runtime(request: Request) -> Runtime:
-    return request.app.state.runtime  # type: ignore[no-any-return]
+    return request.app.state.runtime
 
 
 async def _until_disconnect(request: Request) -> None:

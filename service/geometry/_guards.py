@@ -15,7 +15,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError
 
-__all__ = ["as_points", "as_matrix", "as_vector", "as_weights", "as_intrinsics", "all_finite"]
+__all__ = [
+    "as_mask",
+    "as_points",
+    "as_matrix",
+    "as_vector",
+    "as_weights",
+    "as_intrinsics",
+    "all_finite",
+]
 
 
 def all_finite(a: NDArray[Any]) -> bool:
@@ -85,3 +93,12 @@ def as_intrinsics(K: ArrayLike, name: str = "K") -> NDArray[np.float64]:
             raise DegenerateInput(f"{name}[2, 2] must be positive", field=name)
         arr = arr / arr[2, 2]
     return arr
+
+
+def as_mask(a: ArrayLike) -> NDArray[np.bool_]:
+    """A mask as bool: bool arrays as they are, numeric ones (0/1 or probabilities) as ``> 0.5``."""
+    arr = np.asarray(a)
+    if arr.dtype == np.bool_:
+        return arr
+    with np.errstate(invalid="ignore"):
+        return arr > 0.5  # NaN: False

@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, DepthError, ShapeError
-from service.geometry._guards import as_intrinsics
+from service.geometry._guards import as_intrinsics, as_mask
 
 __all__ = ["backproject_depth", "backproject_depth_with_pixels", "sample_points"]
 
@@ -55,7 +55,8 @@ def backproject_depth_with_pixels(
         depth_scale_mm: millimetres per depth unit (BOP ``depth_scale``; 1.0 for depth in mm).
         box_xyxy: optional ``(x1, y1, x2, y2)`` box in pixels, clipped to the image; only pixels
             inside it are used.
-        mask: optional (H, W) bool mask (full image size); only True pixels are used.
+        mask: optional (H, W) bool mask (full image size); only True pixels are used (a numeric
+            mask is taken as ``mask > 0.5``).
 
     Returns:
         ``(pts_cam_m, uv_px)``: (N, 3) float32 camera-frame points in metres, and (N, 2) int32
@@ -100,7 +101,7 @@ def _backproject(
             raise DepthError(
                 f"mask must have the depth's shape {d.shape}, got {mk.shape}", field="mask"
             )
-        valid &= mk[y0:y1, x0:x1].astype(bool, copy=False).reshape(-1)
+        valid &= as_mask(mk[y0:y1, x0:x1]).reshape(-1)
     fx, skew, cx = (float(x) for x in Km[0])
     fy, cy = float(Km[1, 1]), float(Km[1, 2])
     # normalised image coordinates of each column / row; skew is folded into x

@@ -327,13 +327,12 @@ def solve_pnp_ransac(
 
     if not inliers.all() and n > _SAMPLE:
         rng = np.random.default_rng(seed)
-        log_w = None if w is None else np.log(w)
         needed = _adaptive_iterations(inliers.sum() / n, confidence, iterations)
         done = 0
         while done < min(needed, iterations):
             m = min(_CHUNK, iterations - done)
             keys = np.log(rng.random((m, n)))
-            if log_w is not None:
+            if w is not None:
                 # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement.
                 keys = keys / w
             samples = np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE]

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError
+from service.geometry._guards import as_mask
 
 __all__ = ["VotingResult", "vote_keypoints"]
 
@@ -64,7 +65,8 @@ def vote_keypoints(
     > 0``, and both terms are bilinear in per-pixel and per-candidate monomials.
 
     Args:
-        mask: (H, W) bool (or 0/1) object mask of the map.
+        mask: (H, W) bool object mask of the map (a numeric mask, 0/1 or probabilities, is
+            taken as ``mask > 0.5``).
         vectors: (2K, H, W) float vector field, ``(dx, dy)`` interleaved per keypoint; vectors are
             normalised here, zero or non-finite ones never vote.
         hypotheses: candidates per keypoint.
@@ -97,7 +99,7 @@ def vote_keypoints(
     n_kp = vf.shape[0] // 2
     rng = np.random.default_rng(seed)
 
-    flat = np.flatnonzero(m.reshape(-1).astype(bool, copy=False))
+    flat = np.flatnonzero(as_mask(m).reshape(-1))
     if max_pixels is not None and flat.size > max_pixels:
         flat = np.sort(rng.choice(flat, size=int(max_pixels), replace=False))
     n_px = flat.size
@@ -110,10 +112,13 @@ def vote_keypoints(
     px = (flat % W).astype(np.float32) - np.float32(ox)
     py = (flat // W).astype(np.float32) - np.float32(oy)
     v = vf.reshape(n_kp, 2, H * W)[:, :, flat].astype(np.float32)  # (K, 2, P)
-    norm = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
-    good = np.isfinite(norm) & (norm > 1e-6)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.where(good[:, None, :], v / norm[:, None, :], np.float32(0.0))
+    norm2 = v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]
+    good = np.isfinite(norm2) & (norm2 > 1e-12)
+    if good.all():
+        v /= np.sqrt(norm2)[:, None, :]
+    else:  # zero or non-finite vectors become (0, 0): they never vote
+        inv = np.divide(1.0, np.sqrt(norm2), out=np.zeros_like(norm2), where=good)
+        v = np.where(good[:, None, :], v * inv[:, None, :], np.float32(0.0))
     vx, vy = v[:, 0], v[:, 1]  # (K, P)
 
     # --- hypotheses: intersections of the lines of random pixel pairs, (K, Hh) ----------------
@@ -186,7 +191,7 @@ def vote_keypoints(
     wsum = wts.sum(axis=1)
     dh = np.stack([hx, hy], axis=2).astype(np.float64) - means[:, None, :]  # (K, Hh, 2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        cov = np.einsum("kh,khi,khj->kij", wts, dh, dh) / wsum[:, None, None]
+        cov = np.matmul((dh * wts[:, :, None]).transpose(0, 2, 1), dh) / wsum[:, None, None]
     cov[wsum == 0] = np.nan
     means = means + np.array([ox, oy])
     return VotingResult(means, cov, votes.astype(np.int64), votes / float(n_px))
@@ -201,17 +206,11 @@ def _line_intersections(
     fallback: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """Per keypoint, the point minimising the squared distances to the inlier pixels' lines."""
-    w = inl.astype(np.float64)
-    nx, ny = -vy.astype(np.float64), vx.astype(np.float64)  # line normals
-    b = nx * px + ny * py  # n . p
-    A = np.stack(
-        [
-            np.stack([(w * nx * nx).sum(1), (w * nx * ny).sum(1)], -1),
-            np.stack([(w * nx * ny).sum(1), (w * ny * ny).sum(1)], -1),
-        ],
-        -2,
-    )
-    rhs = np.stack([(w * nx * b).sum(1), (w * ny * b).sum(1)], -1)
+    n = np.stack([-vy, vx], axis=1).astype(np.float64)  # (K, 2, P) line normals
+    nw = n * inl.astype(np.float64)[:, None, :]
+    b = n[:, 0] * px + n[:, 1] * py  # (K, P) n . p
+    A = np.matmul(nw, n.transpose(0, 2, 1))  # (K, 2, 2) sum of w n n^T
+    rhs = np.matmul(nw, b[:, :, None])[..., 0]  # (K, 2) sum of w n (n . p)
     det = A[:, 0, 0] * A[:, 1, 1] - A[:, 0, 1] ** 2
     tr = A[:, 0, 0] + A[:, 1, 1]
     well = det > 1e-6 * np.maximum(tr, 1e-12) ** 2

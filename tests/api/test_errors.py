@@ -19,14 +19,22 @@ from tests.conftest import make_settings, running_client
 from tests.support.stores import Scenario
 
 
-def form(s: Scenario, *, rgb: bytes | None = None, camera: object = None, depth: bytes | None = None,
-         **fields: str) -> dict:
+def form(
+    s: Scenario,
+    *,
+    rgb: bytes | None = None,
+    camera: object = None,
+    depth: bytes | None = None,
+    **fields: str,
+) -> dict:
     files = {"rgb": ("rgb.png", s.rgb_png if rgb is None else rgb, "image/png")}
     if depth is not None:
         files["depth"] = ("depth.png", depth, "image/png")
     cam = s.camera if camera is None else camera
-    return {"files": files,
-            "data": {"camera": cam if isinstance(cam, str) else json.dumps(cam), **fields}}
+    return {
+        "files": files,
+        "data": {"camera": cam if isinstance(cam, str) else json.dumps(cam), **fields},
+    }
 
 
 def assert_problem(r: httpx.Response, status: int, field: str | None = None) -> dict:
@@ -50,12 +58,15 @@ async def test_truncated_png_is_400(client: httpx.AsyncClient, scenario: Scenari
     assert_problem(r, 400, "rgb")
 
 
-@pytest.mark.parametrize("camera,field", [
-    ({"fx": -1, "fy": 500, "cx": 320, "cy": 240}, "camera.fx"),
-    ({"fx": 500, "fy": 500, "cx": 9000, "cy": 240}, "camera.cx"),
-    ({"fx": 500, "fy": 500, "cx": 320}, "camera"),
-    ("{not json", "camera"),
-])
+@pytest.mark.parametrize(
+    "camera,field",
+    [
+        ({"fx": -1, "fy": 500, "cx": 320, "cy": 240}, "camera.fx"),
+        ({"fx": 500, "fy": 500, "cx": 9000, "cy": 240}, "camera.cx"),
+        ({"fx": 500, "fy": 500, "cx": 320}, "camera"),
+        ("{not json", "camera"),
+    ],
+)
 async def test_bad_camera_is_400(
     client: httpx.AsyncClient, scenario: Scenario, camera: object, field: str
 ) -> None:
@@ -115,13 +126,16 @@ async def test_unsupported_media_type_is_415(client: httpx.AsyncClient) -> None:
     assert_problem(r, 415)
 
 
-@pytest.mark.parametrize("fields,field", [
-    ({"min_confidence": "2"}, "min_confidence"),
-    ({"refine": "magic"}, "refine"),
-    ({"max_detections": "0"}, "max_detections"),
-    ({"timeout_ms": "abc"}, "timeout_ms"),
-    ({"colour": "red"}, "colour"),
-])
+@pytest.mark.parametrize(
+    "fields,field",
+    [
+        ({"min_confidence": "2"}, "min_confidence"),
+        ({"refine": "magic"}, "refine"),
+        ({"max_detections": "0"}, "max_detections"),
+        ({"timeout_ms": "abc"}, "timeout_ms"),
+        ({"colour": "red"}, "colour"),
+    ],
+)
 async def test_invalid_options(
     client: httpx.AsyncClient, scenario: Scenario, fields: Mapping[str, str], field: str
 ) -> None:
@@ -140,8 +154,9 @@ async def test_json_validation_errors(client: httpx.AsyncClient, scenario: Scena
 
 
 async def test_url_to_loopback_is_refused(client: httpx.AsyncClient, scenario: Scenario) -> None:
-    r = await client.post("/v1/pose", json={"rgb_url": "http://127.0.0.1:9/x.png",
-                                            "camera": scenario.camera})
+    r = await client.post(
+        "/v1/pose", json={"rgb_url": "http://127.0.0.1:9/x.png", "camera": scenario.camera}
+    )
     assert_problem(r, 400, "rgb_url")
 
 
@@ -170,8 +185,9 @@ def slow_factory(delay_s: float, gate: threading.Event | None = None):
 
 
 async def test_deadline_is_504(scenario: Scenario) -> None:
-    app = create_app(make_settings(scenario.store, batching={"warmup": False}),
-                     session_factory=slow_factory(0.3))
+    app = create_app(
+        make_settings(scenario.store, batching={"warmup": False}), session_factory=slow_factory(0.3)
+    )
     async with running_client(app) as c:
         r = await c.post("/v1/pose", **form(scenario, timeout_ms="100"))
         assert_problem(r, 504)
@@ -180,8 +196,9 @@ async def test_deadline_is_504(scenario: Scenario) -> None:
 async def test_full_queue_is_503_with_retry_after(scenario: Scenario) -> None:
     gate = threading.Event()
     app = create_app(
-        make_settings(scenario.store, batching={"warmup": False, "queue_size": 1,
-                                                "max_batch_size": 1}),
+        make_settings(
+            scenario.store, batching={"warmup": False, "queue_size": 1, "max_batch_size": 1}
+        ),
         session_factory=slow_factory(0.0, gate),
     )
     async with running_client(app) as c:
@@ -224,8 +241,9 @@ async def test_a_failing_pose_model_is_500_and_the_service_recovers(
             return b
         return s
 
-    app = create_app(make_settings(scenario.store, batching={"warmup": False}),
-                     session_factory=factory)
+    app = create_app(
+        make_settings(scenario.store, batching={"warmup": False}), session_factory=factory
+    )
     async with running_client(app) as c:
         r = await c.post("/v1/pose", **form(scenario))
         assert_problem(r, 500)

@@ -26,11 +26,20 @@ async def test_models_lists_pipelines_models_and_objects(client: httpx.AsyncClie
     one = await client.get("/v1/models/test-densepose")
     p = one.json()
     assert p["kind"] == "densepose" and p["needs_depth"] is True
-    assert p["pose_model"]["batching"] == {"max_batch_size": 4, "max_delay_ms": 2.0,
-                                           "queue_size": 64}
+    assert p["pose_model"]["batching"] == {
+        "max_batch_size": 4,
+        "max_delay_ms": 2.0,
+        "queue_size": 64,
+    }
     assert p["pose_model"]["input_size"] == [64, 64]
-    assert p["objects"] == [{"id": 7, "name": "widget", "diameter_mm": p["objects"][0]["diameter_mm"],
-                             "symmetric": False}]
+    assert p["objects"] == [
+        {
+            "id": 7,
+            "name": "widget",
+            "diameter_mm": p["objects"][0]["diameter_mm"],
+            "symmetric": False,
+        }
+    ]
 
 
 async def test_health_and_readiness(scenario: Scenario) -> None:
@@ -46,23 +55,32 @@ async def test_health_and_readiness(scenario: Scenario) -> None:
 
 async def test_metrics_after_a_request(client: httpx.AsyncClient, scenario: Scenario) -> None:
     files = {"rgb": ("a.png", scenario.rgb_png, "image/png")}
-    await asyncio.gather(*(
-        client.post("/v1/pose", files=files, data={"camera": json.dumps(scenario.camera)})
-        for _ in range(3)
-    ))
+    await asyncio.gather(
+        *(
+            client.post("/v1/pose", files=files, data={"camera": json.dumps(scenario.camera)})
+            for _ in range(3)
+        )
+    )
     text = (await client.get("/metrics")).text
-    for name in ("sextant_requests_total", "sextant_request_duration_seconds_bucket",
-                 "sextant_stage_duration_seconds_bucket", "sextant_inference_queue_depth",
-                 "sextant_inference_batch_size_bucket", "sextant_inference_compute_duration_seconds",
-                 "sextant_inference_exec_count_total"):
+    for name in (
+        "sextant_requests_total",
+        "sextant_request_duration_seconds_bucket",
+        "sextant_stage_duration_seconds_bucket",
+        "sextant_inference_queue_depth",
+        "sextant_inference_batch_size_bucket",
+        "sextant_inference_compute_duration_seconds",
+        "sextant_inference_exec_count_total",
+    ):
         assert name in text, name
     assert 'route="/v1/pose",status="200"' in text
 
 
 async def test_request_id_is_propagated(client: httpx.AsyncClient, scenario: Scenario) -> None:
     r = await client.post(
-        "/v1/pose", files={"rgb": ("a.png", scenario.rgb_png, "image/png")},
-        data={"camera": json.dumps(scenario.camera)}, headers={"X-Request-ID": "abc-123"},
+        "/v1/pose",
+        files={"rgb": ("a.png", scenario.rgb_png, "image/png")},
+        data={"camera": json.dumps(scenario.camera)},
+        headers={"X-Request-ID": "abc-123"},
     )
     assert r.headers["x-request-id"] == "abc-123" and r.json()["request_id"] == "abc-123"
     r = await client.get("/healthz", headers={"X-Request-ID": "bad id with spaces"})

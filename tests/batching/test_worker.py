@@ -1,4 +1,4 @@
-"""The batching worker: batch formation, per-item failure, deadlines, overload, hangs, cancellation."""
+"""The batching worker: batching, per-item failure, deadlines, overload, hangs, cancellation."""
 
 from __future__ import annotations
 
@@ -31,8 +31,9 @@ async def started(worker: BatchWorker) -> BatchWorker:
 
 async def test_concurrent_items_share_one_call_up_to_max_batch_size() -> None:
     calls: list[list[int]] = []
-    w = await started(BatchWorker("m", doubling(calls), max_batch_size=4, max_delay_ms=50,
-                                  queue_size=64))
+    w = await started(
+        BatchWorker("m", doubling(calls), max_batch_size=4, max_delay_ms=50, queue_size=64)
+    )
     try:
         results = await asyncio.gather(*(w.submit(i, deadline=far()) for i in range(10)))
     finally:
@@ -46,8 +47,9 @@ async def test_concurrent_items_share_one_call_up_to_max_batch_size() -> None:
 
 async def test_a_lone_item_waits_at_most_max_delay() -> None:
     calls: list[list[int]] = []
-    w = await started(BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=5,
-                                  queue_size=8))
+    w = await started(
+        BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=5, queue_size=8)
+    )
     try:
         (r, timing) = await w.submit(3, deadline=far())
     finally:
@@ -57,11 +59,14 @@ async def test_a_lone_item_waits_at_most_max_delay() -> None:
 
 async def test_a_bad_item_fails_alone() -> None:
     calls: list[list[int]] = []
-    w = await started(BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=20,
-                                  queue_size=8))
+    w = await started(
+        BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=20, queue_size=8)
+    )
     try:
         results = await asyncio.gather(
-            w.submit(1, deadline=far()), w.submit(-1, deadline=far()), w.submit(2, deadline=far()),
+            w.submit(1, deadline=far()),
+            w.submit(-1, deadline=far()),
+            w.submit(2, deadline=far()),
             return_exceptions=True,
         )
     finally:
@@ -90,8 +95,9 @@ async def test_a_raising_model_fails_its_batch_and_the_worker_goes_on() -> None:
 
 
 async def test_wrong_result_count_is_an_inference_error() -> None:
-    w = await started(BatchWorker("m", lambda b: [], max_batch_size=2, max_delay_ms=1,
-                                  queue_size=8))
+    w = await started(
+        BatchWorker("m", lambda b: [], max_batch_size=2, max_delay_ms=1, queue_size=8)
+    )
     try:
         with pytest.raises(InferenceError, match="returned 0 results"):
             await w.submit(1, deadline=far())
@@ -179,8 +185,11 @@ async def test_a_hung_model_times_out_and_the_worker_recovers() -> None:
             release.wait(5)
         return batch
 
-    w = await started(BatchWorker("m", maybe_hang, max_batch_size=1, max_delay_ms=0,
-                                  queue_size=8, call_timeout_s=0.2))
+    w = await started(
+        BatchWorker(
+            "m", maybe_hang, max_batch_size=1, max_delay_ms=0, queue_size=8, call_timeout_s=0.2
+        )
+    )
     try:
         with pytest.raises(DeadlineExceeded, match="did not answer"):
             await w.submit(99, deadline=far())

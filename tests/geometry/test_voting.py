@@ -56,6 +56,16 @@ def test_outlier_pixels_do_not_move_the_keypoint() -> None:
     assert 0.6 < res.inlier_fraction[0] < 0.8
 
 
+def test_probability_mask_is_thresholded_at_half() -> None:
+    kps = np.array([[20.0, 30.0]])
+    mask, vec = _field(kps, 64, 0.0, 4, radius=15.0)
+    prob = np.where(mask, 0.9, 0.2).astype(np.float32)
+    a = vote_keypoints(prob, vec)
+    b = vote_keypoints(mask, vec)
+    np.testing.assert_array_equal(a.votes, b.votes)
+    np.testing.assert_allclose(a.means_px, b.means_px)
+
+
 def test_deterministic_and_max_pixels() -> None:
     kps = np.array([[10.0, 12.0], [50.0, 40.0]])
     mask, vec = _field(kps, 64, 0.05, 3, radius=20.0)

@@ -1,0 +1,1 @@
+"""``sextant bench``: a bounded HTTP load generator for the pose API and its report."""

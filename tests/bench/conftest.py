@@ -1,0 +1,21 @@
+"""An inputs folder in the examples/ layout, made from the fixture scene."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.support.stores import Scenario
+
+
+@pytest.fixture
+def inputs_dir(tmp_path: Path, scenario: Scenario) -> Path:
+    folder = tmp_path / "inputs"
+    folder.mkdir()
+    (folder / "scene.png").write_bytes(scenario.rgb_png)
+    (folder / "scene_depth.png").write_bytes(scenario.depth_png)
+    (folder / "other.png").write_bytes(scenario.rgb_png)
+    (folder / "camera.json").write_text(json.dumps(scenario.camera))
+    return folder

@@ -1,0 +1,1 @@
+"""Property-based API fuzzing against the committed OpenAPI spec."""

@@ -1,0 +1,129 @@
+"""Write MODEL_CARD.md of each bundled model from its export record and the evaluation.
+
+    python -m training.model_cards [--store model_store] [--eval training/checkpoints/eval.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from training.evaluate import markdown
+from training.paths import CKPT_DIR
+
+ARCH = {
+    "lmo-detector": (
+        "Anchor-free CNN detector (plain conv-BN-ReLU residual stages to stride 32, a small "
+        "top-down neck, heads at stride 8 and 16). CenterNet-style targets: a Gaussian class "
+        "heatmap per head (penalty-reduced focal loss) and, at cells near each box centre, the "
+        "centre offset and log width/height in cells (smooth L1). Objects with max side < 80 "
+        "input px train the stride-8 head, > 40 px the stride-16 head. The exported graph "
+        "decodes to the raw YOLOv8 layout `[B, 4 + 8, A]` (cx, cy, w, h in input pixels, "
+        "sigmoid class scores); A = stride-8 cells then stride-16 cells, row-major. Trained on "
+        "the visible boxes (`bbox_visib`) of instances with visib_fract >= 0.1."),
+    "lmo-kp2d": (
+        "Encoder-decoder CNN on the square RGB crop (64 px). At every cell of a stride-4 map "
+        "(16 x 16) it predicts, per class, an offset to each of the 9 keypoints (8 BOP box "
+        "corners + centre) and a vote weight (times a predicted object-mask probability); each "
+        "keypoint is the weighted mean of its votes, so the output is the contract's "
+        "`keypoints [B,8,9,2]` in crop-normalised units (they may fall outside 0..1). "
+        "`confidence = exp(-spread / 0.05)` with spread the weighted standard deviation of the "
+        "votes. Losses: smooth L1 on keypoints and on the votes of object cells, BCE on the mask."
+        " Trained on crops of ground-truth visible boxes jittered by +-15% (scale, shift) so it "
+        "tolerates detector boxes."),
+    "lmo-kp3d": (
+        "RGB-D keypoint voter (PVN3D / DON6D style). A PointNet (per-point MLP + max-pooled "
+        "global feature) over the `points` [B,256,3] (metres, minus their centroid) fused with a "
+        "small CNN feature of the 48 px RGB crop predicts, per point and class, an offset to each "
+        "of the 9 box keypoints and a vote weight (times a per-point object probability). "
+        "Keypoints = weighted mean of the votes, relative to the centroid, so the translation is "
+        "the point centroid plus a predicted residual. `confidence` [B,8,9] is a sigmoid head "
+        "trained to predict exp(-error / 1 cm). Losses: smooth L1 (cm) on keypoints and on the "
+        "votes of object points, BCE on the point mask. Trained on jittered ground-truth boxes."),
+}
+
+PIPE = {"lmo-detector": "lmo-rgb and lmo-rgbd", "lmo-kp2d": "lmo-rgb (default; PnP)",
+        "lmo-kp3d": "lmo-rgbd (Kabsch)"}
+
+TRAIN_CMD = {
+    "lmo-detector": "python -m training.train_detector --data training/data/lmo_syn "
+                    "--epochs {epochs} --resume",
+    "lmo-kp2d": "python -m training.train_pose --kind kp2d --data training/data/lmo_syn "
+                "--epochs {epochs} --resume",
+    "lmo-kp3d": "python -m training.train_pose --kind kp3d --data training/data/lmo_syn "
+                "--epochs {epochs} --resume",
+}
+
+
+def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
+    ms = rec["ort_ms"]
+    lines = [
+        f"# {name}", "",
+        f"Bundled model of the {PIPE[name]} pipeline(s), for the eight LM-O objects "
+        "(class index -> object id 1, 5, 6, 8, 9, 10, 11, 12: ape, can, cat, driller, duck, "
+        "eggbox, glue, holepuncher). Contract: docs/model-contracts.md; manifest: "
+        "`manifest.json` beside this file.", "",
+        "## Architecture", "", ARCH[name], "",
+        f"- Parameters: {rec['params']:,}", f"- Compute: {rec['macs'] / 1e6:.0f} M multiply-adds "
+        f"(~{2 * rec['macs'] / 1e9:.2f} GFLOPs) per sample",
+        f"- Inputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
+                                  for k, v in rec["inputs"].items()),
+        f"- Outputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
+                                   for k, v in rec["outputs"].items()),
+        f"- ONNX opset 17, dynamic batch axis, {rec['size_bytes'] / 1e6:.1f} MB; onnxruntime vs "
+        f"torch on fixed random inputs (batch 4): max abs diff {rec['max_abs_diff']:.2e}", "",
+        "## Training", "",
+        f"- Data: synthetic RGB-D frames of `training/generate.py` ({data_note}); "
+        f"{rec.get('frames', '?')} frames"
+        + (f", {rec['crops']} object crops" if "crops" in rec else "")
+        + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
+        f"- Epochs: {rec['epochs']}; wall time {rec['wall_s'] / 60:.0f} min on 1-2 shared CPU "
+        "cores (torch 2.13 CPU), AdamW, cosine learning rate.",
+        f"- Final epoch losses: " + ", ".join(f"{k} {v:.4f}"
+                                             for k, v in rec.get("final_losses", {}).items()),
+        "- Reproduce: `bash training/make_models.sh` (all models), or this model alone: `"
+        + TRAIN_CMD[name].format(epochs=rec["epochs"]) + "` then `python -m training.export "
+        f"--only {name}` and `python -m training.build_store`.", "",
+        "## Cost (onnxruntime, CPU)", "",
+        f"Median latency of one `run` on this machine (2 shared cores, "
+        f"intra_op_num_threads={rec['ort_threads']}):", "",
+        "| batch 1 | batch 8 | batch 32 |", "|---|---|---|",
+        f"| {ms['1']:.1f} ms | {ms['8']:.1f} ms | {ms['32']:.1f} ms |", "",
+        "## Accuracy", "",
+    ]
+    if ev is None:
+        lines.append("Not evaluated yet.")
+    else:
+        lines += [markdown(ev), "",
+                  "ADD(-S) < 0.1 d: fraction of target instances whose pose has an ADD error "
+                  "(ADD-S for eggbox and glue) below 10% of the object diameter; a missed "
+                  "detection or failed solve counts as a failure in the detector-box rows. "
+                  "The GT-box rows run the pose model on the ground-truth visible box, "
+                  "isolating the pose model.", "",
+                  f"Command: `{ev.get('command', 'python -m training.evaluate')}` "
+                  f"({ev.get('wall_s', 0) / 60:.0f} min).", "",
+                  "These are figures on held-out synthetic frames from the same generator, not "
+                  "on real LM-O photographs; expect lower accuracy on real images (domain gap)."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description="Write the bundled models' MODEL_CARD.md")
+    ap.add_argument("--store", default="model_store")
+    ap.add_argument("--eval", default=str(CKPT_DIR / "eval.json"))
+    ap.add_argument("--data-note", default="domain-randomised table-top scenes")
+    a = ap.parse_args(argv)
+    ev = json.loads(Path(a.eval).read_text()) if Path(a.eval).exists() else None
+    for name in ARCH:
+        rec_path = CKPT_DIR / f"{name}.export.json"
+        if not rec_path.exists():
+            continue
+        rec = json.loads(rec_path.read_text())
+        out = Path(a.store) / "models" / name / "MODEL_CARD.md"
+        out.write_text(card(name, rec, ev, a.data_note))
+        print(out)
+
+
+if __name__ == "__main__":
+    main()
