@@ -47,7 +47,8 @@ def bbox_of(mask: np.ndarray) -> tuple[int, int, int, int]:
     ys, xs = np.nonzero(mask)
     if len(xs) == 0:
         return (-1, -1, 0, 0)
-    return (int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1))
+    x0, y0 = int(xs.min()), int(ys.min())
+    return (x0, y0, int(xs.max()) - x0 + 1, int(ys.max()) - y0 + 1)
 
 
 def load_split(split_dir: str | Path) -> list[Frame]:
@@ -64,7 +65,7 @@ def load_split(split_dir: str | Path) -> list[Frame]:
             if not rgb.exists():
                 rgb = scene_dir / "rgb" / f"{im_id:06d}.png"
             insts = []
-            for k, (gt, info) in enumerate(zip(gts[im_key], infos[im_key])):
+            for k, (gt, info) in enumerate(zip(gts[im_key], infos[im_key], strict=True)):
                 insts.append(Instance(
                     obj_id=int(gt["obj_id"]),
                     R_cam_from_obj=np.array(gt["cam_R_m2c"], np.float64).reshape(3, 3),

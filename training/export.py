@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from training.nets import Detector
-from training.train_pose import CONFIGS, build_model
+from training.train_pose import build_model
 from training.trainer import CKPT_DIR, load_checkpoint
 
 
@@ -92,7 +92,7 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
         ref = model(*tens)
     ref = ref if isinstance(ref, tuple) else (ref,)
     got = sess.run(None, inputs)
-    diff = max(float(np.abs(r.numpy() - g).max()) for r, g in zip(ref, got))
+    diff = max(float(np.abs(r.numpy() - g).max()) for r, g in zip(ref, got, strict=True))
     timings = {}
     for b in (1, 8, 32):
         feed = example_inputs(name, extra, b, seed=1)
@@ -108,7 +108,7 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
         "params": int(sum(p.numel() for p in model.parameters())),
         "macs": count_macs(model, tens), "max_abs_diff": diff, "ort_ms": timings,
         "ort_threads": threads, "inputs": {k: list(v.shape[1:]) for k, v in inputs.items()},
-        "outputs": {n: list(o.shape[1:]) for n, o in zip(out_names, got)},
+        "outputs": {n: list(o.shape[1:]) for n, o in zip(out_names, got, strict=True)},
         **{k: v for k, v in extra.items() if k != "history"},
         "final_losses": extra["history"][-1] if extra["history"] else {},
     }

@@ -67,9 +67,9 @@ def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
         "## Architecture", "", ARCH[name], "",
         f"- Parameters: {rec['params']:,}", f"- Compute: {rec['macs'] / 1e6:.0f} M multiply-adds "
         f"(~{2 * rec['macs'] / 1e9:.2f} GFLOPs) per sample",
-        f"- Inputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
+        "- Inputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
                                   for k, v in rec["inputs"].items()),
-        f"- Outputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
+        "- Outputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
                                    for k, v in rec["outputs"].items()),
         f"- ONNX opset 17, dynamic batch axis, {rec['size_bytes'] / 1e6:.1f} MB; onnxruntime vs "
         f"torch on fixed random inputs (batch 4): max abs diff {rec['max_abs_diff']:.2e}", "",
@@ -80,7 +80,7 @@ def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
         + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
         f"- Epochs: {rec['epochs']}; wall time {rec['wall_s'] / 60:.0f} min on 1-2 shared CPU "
         "cores (torch 2.13 CPU), AdamW, cosine learning rate.",
-        f"- Final epoch losses: " + ", ".join(f"{k} {v:.4f}"
+        "- Final epoch losses: " + ", ".join(f"{k} {v:.4f}"
                                              for k, v in rec.get("final_losses", {}).items()),
         "- Reproduce: `bash training/make_models.sh` (all models), or this model alone: `"
         + TRAIN_CMD[name].format(epochs=rec["epochs"]) + "` then `python -m training.export "

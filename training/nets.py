@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
-from torch.nn import functional as F
+from torch.nn import functional as F  # noqa: N812
 
 NUM_CLASSES = 8
 NUM_KP = 9
@@ -71,7 +71,7 @@ class Detector(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         outs = []
-        for raw, s in zip(self.forward_raw(x), self.strides):
+        for raw, s in zip(self.forward_raw(x), self.strides, strict=True):
             B, _, h, w = raw.shape
             gy = torch.arange(h, dtype=raw.dtype).view(1, h, 1).expand(1, h, w)
             gx = torch.arange(w, dtype=raw.dtype).view(1, 1, w).expand(1, h, w)

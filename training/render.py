@@ -1,4 +1,4 @@
-"""Headless OpenGL renderer (moderngl + EGL on Mesa): RGB, metric depth and instance ids in one pass.
+"""Headless OpenGL renderer (moderngl + EGL on Mesa): RGB, metric depth and instance ids at once.
 
 Meshes are given in the object frame (mm); poses map object to OpenCV camera coordinates
 (x right, y down, z forward). The projection matrix takes OpenCV camera coordinates directly (no
@@ -67,7 +67,8 @@ void main() {
 """
 
 
-def projection_from_K(K: np.ndarray, width: int, height: int, near: float, far: float) -> np.ndarray:
+def projection_from_K(K: np.ndarray, width: int, height: int, near: float,
+                      far: float) -> np.ndarray:
     """float32 [4,4] OpenGL projection that takes OpenCV camera coordinates (metres) directly."""
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     return np.array([
@@ -91,7 +92,7 @@ class Light:
 
 @dataclass
 class Draw:
-    """One mesh instance to draw: mesh key, pose (object -> camera, metres), id and colour jitter."""
+    """One mesh instance to draw: mesh key, pose (object -> camera, metres), id, colour jitter."""
 
     mesh_key: str
     R_cam_from_obj: np.ndarray
@@ -148,7 +149,8 @@ class Renderer:
             tex.repeat_x = tex.repeat_y = True
             self.textures[key] = tex
 
-    def render(self, draws: list[Draw], light: Light, need_color: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render(self, draws: list[Draw], light: Light, need_color: bool = True
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Render the draws.
 
         Returns (rgb uint8 [H,W,3] (black where nothing), depth_m float32 [H,W] camera z in metres

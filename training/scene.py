@@ -54,7 +54,7 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 
 def sample_camera(rng: np.random.Generator, look_at_m: np.ndarray) -> Camera:
-    """Camera on a sphere around look_at: distance 0.45-1.35 m, elevation 5-88 deg, roll +-12 deg."""
+    """Camera on a sphere around look_at: distance 0.45-1.35 m, elevation 5-88 deg, roll 12 deg."""
     dist = rng.uniform(0.45, 1.35)
     elev = np.deg2rad(rng.uniform(5.0, 88.0))
     azim = rng.uniform(0, 2 * np.pi)
@@ -70,14 +70,15 @@ def sample_camera(rng: np.random.Generator, look_at_m: np.ndarray) -> Camera:
     return Camera(R, -R @ centre)
 
 
-def rest_on_table(R_world_from_obj: np.ndarray, pts_obj_m: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def rest_on_table(R_world_from_obj: np.ndarray, pts_obj_m: np.ndarray,
+                  xy: np.ndarray) -> np.ndarray:
     """Translation that puts the rotated points' lowest point on z = 0 at horizontal position xy."""
     z_min = (pts_obj_m @ R_world_from_obj.T)[:, 2].min()
     return np.array([xy[0], xy[1], -z_min])
 
 
 def sample_orientation(rng: np.random.Generator) -> np.ndarray:
-    """Mostly upright (object z up, small tilt, any yaw), sometimes any orientation (fallen over)."""
+    """Mostly upright (object z up, small tilt, any yaw), sometimes any orientation (fallen)."""
     if rng.uniform() < 0.75:
         tilt_axis = np.array([*rng.normal(size=2), 0.0])
         tilt = np.deg2rad(abs(rng.normal(0, 8)))

@@ -25,7 +25,7 @@ def _color(rng: np.random.Generator) -> np.ndarray:
 
 
 def random_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:
-    """A random surface texture (noise, wood-like stripes, checker, patches), uint8 [size,size,3]."""
+    """A random surface texture (noise, wood-like stripes, checker, patches), uint8 [s,s,3]."""
     kind = rng.integers(0, 4)
     c1, c2 = _color(rng), _color(rng)
     if kind == 0:

@@ -9,7 +9,7 @@ import argparse
 
 import numpy as np
 import torch
-from torch.nn import functional as F
+from torch.nn import functional as F  # noqa: N812
 from torch.utils.data import DataLoader
 
 from training.datasets import Cache, DetectorSet, build_cache, collate_detector
@@ -40,7 +40,8 @@ def build_targets(boxes: list[torch.Tensor], shape_hw: tuple[int, int], stride: 
                 continue
             cx, cy = (x0 + x1) / 2 / stride, (y0 + y1) / 2 / stride
             sx, sy = max(bw / stride / 6, 0.5), max(bh / stride / 6, 0.5)
-            g = np.exp(-((gx + 0.5 - cx) ** 2 / (2 * sx * sx) + (gy + 0.5 - cy) ** 2 / (2 * sy * sy)))
+            g = np.exp(-((gx + 0.5 - cx) ** 2 / (2 * sx * sx)
+                         + (gy + 0.5 - cy) ** 2 / (2 * sy * sy)))
             ix, iy = min(max(int(cx), 0), w - 1), min(max(int(cy), 0), h - 1)
             g[iy, ix] = 1.0
             c = int(cls)
@@ -71,7 +72,7 @@ def detector_loss(model: Detector, batch: tuple) -> tuple[torch.Tensor, dict[str
     total_box = torch.zeros(())
     n_pos = 0.0
     C = model.c
-    for raw, s, rng in zip(raws, model.strides, HEAD_RANGES):
+    for raw, s, rng in zip(raws, model.strides, HEAD_RANGES, strict=True):
         heat, reg, wt = build_targets(boxes, tuple(images.shape[-2:]), s, rng, C)
         heat_t, reg_t, wt_t = torch.from_numpy(heat), torch.from_numpy(reg), torch.from_numpy(wt)
         n_pos += float((heat >= 1.0).sum())

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 import torch
-from torch.nn import functional as F
+from torch.nn import functional as F  # noqa: N812
 from torch.utils.data import DataLoader
 
 from training.datasets import Cache, PoseSet, build_cache

@@ -60,6 +60,26 @@ class _Item(Generic[P]):
     enqueued: float
 
 
+class Incoming:
+    """An announced item; close it when the item is queued or will never come."""
+
+    def __init__(self, worker: BatchWorker[Any, Any]) -> None:
+        self._worker = worker
+        self._open = True
+        worker._announce(+1)
+
+    def close(self) -> None:
+        if self._open:
+            self._open = False
+            self._worker._announce(-1)
+
+    def __enter__(self) -> Incoming:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class BatchWorker(Generic[P, R]):
     """Forms batches for one model and runs them in its own inference thread."""
 
@@ -86,6 +106,8 @@ class BatchWorker(Generic[P, R]):
         self._queue: asyncio.Queue[_Item[P]] | None = None
         self._task: asyncio.Task[None] | None = None
         self._executor = self._new_executor()
+        self._incoming = 0
+        self._arrival = asyncio.Event()
         self.batches_run = 0
 
     def _new_executor(self) -> concurrent.futures.ThreadPoolExecutor:
@@ -119,15 +141,22 @@ class BatchWorker(Generic[P, R]):
         """Run one batch synchronously, bypassing the queue (warm-up)."""
         return self._run_batch(payloads)
 
-    async def submit(self, payload: P, *, deadline: float) -> tuple[R, ItemTiming]:
+    async def submit(
+        self, payload: P, *, deadline: float, incoming: Incoming | None = None
+    ) -> tuple[R, ItemTiming]:
         """Queue one item and wait for its result; raises its own error."""
-        results = await self.submit_many([payload], deadline=deadline)
+        results = await self.submit_many([payload], deadline=deadline, incoming=incoming)
         return results[0]
 
     async def submit_many(
-        self, payloads: Sequence[P], *, deadline: float
+        self, payloads: Sequence[P], *, deadline: float, incoming: Incoming | None = None
     ) -> list[tuple[R, ItemTiming]]:
-        """Queue items of one request together (all or none) and wait for all their results."""
+        """Queue items of one request together (all or none) and wait for all their results.
+
+        ``incoming``, if given, is the announcement these items fulfil; it is closed here.
+        """
+        if incoming is not None and not payloads:
+            incoming.close()
         if self._queue is None:
             raise InferenceError(f"worker {self.name!r} is not running")
         if not payloads:
@@ -145,6 +174,9 @@ class BatchWorker(Generic[P, R]):
         ]
         for item in items:
             self._queue.put_nowait(item)
+        if incoming is not None:
+            incoming.close()
+        self._arrival.set()
         self._observer.on_queue_depth(self.name, self._queue.qsize())
         try:
             async with asyncio.timeout(max(deadline - time.monotonic(), 0.0)):
@@ -173,15 +205,28 @@ class BatchWorker(Generic[P, R]):
             except asyncio.QueueEmpty:
                 pass
             remaining = close_at - time.monotonic()
-            if remaining <= 0:
+            # waiting only pays when an announced request may still join this batch
+            if remaining <= 0 or self._incoming == 0:
                 break
+            self._arrival.clear()
             try:
-                # asyncio.timeout, not wait_for: a cancelled Queue.get leaves its item queued
                 async with asyncio.timeout(remaining):
-                    batch.append(await self._queue.get())
+                    await self._arrival.wait()
             except TimeoutError:
                 break
         return batch
+
+    def incoming(self) -> Incoming:
+        """Announce an item that is on its way (decoding, detecting): batches wait for it.
+
+        Without announcements a lone item would always wait ``max_delay_ms`` for company that
+        cannot come; with them a batch closes as soon as nobody else is expected.
+        """
+        return Incoming(self)
+
+    def _announce(self, delta: int) -> None:
+        self._incoming += delta
+        self._arrival.set()
 
     def _live(self, batch: list[_Item[P]]) -> list[_Item[P]]:
         now = time.monotonic()

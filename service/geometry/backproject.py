@@ -17,6 +17,8 @@ from numpy.typing import ArrayLike, NDArray
 from service.errors import DegenerateInput, DepthError, ShapeError
 from service.geometry._guards import as_intrinsics, as_mask
 
+_BAND_PIXELS = 8192  # pixels per band of rows: (band, W, 3) float32 buffers of ~100 KB
+
 __all__ = ["backproject_depth", "backproject_depth_with_pixels", "sample_points"]
 
 
@@ -91,37 +93,54 @@ def _backproject(
     x0, y0, x1, y1 = _window(d.shape, box_xyxy)
     win = d[y0:y1, x0:x1]
     h, w = win.shape
-    # One contiguous float32 copy of the window in metres; every later step is a flat 1-D gather,
-    # which numpy does far faster than 2-D boolean or fancy indexing.
-    z_all = np.multiply(win, np.float32(depth_scale_mm / 1000.0), dtype=np.float32).reshape(-1)
-    valid = z_all > 0  # NaN compares False
+    scale_m = np.float32(depth_scale_mm / 1000.0)
+    with np.errstate(invalid="ignore"):
+        valid = win > 0  # NaN compares False
     if mask is not None:
         mk = np.asarray(mask)
         if mk.shape != d.shape:
             raise DepthError(
                 f"mask must have the depth's shape {d.shape}, got {mk.shape}", field="mask"
             )
-        valid &= as_mask(mk[y0:y1, x0:x1]).reshape(-1)
+        valid &= as_mask(mk[y0:y1, x0:x1])
     fx, skew, cx = (float(x) for x in Km[0])
     fy, cy = float(Km[1, 1]), float(Km[1, 2])
     # normalised image coordinates of each column / row; skew is folded into x
     y_row = (np.arange(y0, y1, dtype=np.float32) - np.float32(cy)) * np.float32(1.0 / fy)
     x_col = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx)) * np.float32(1.0 / fx)
-    x_n = x_col[None, :] if skew == 0.0 else x_col[None, :] - np.float32(skew / fx) * y_row[:, None]
-    # Fill a dense (h, w, 3) array and keep the valid rows with one np.compress: much faster in
-    # numpy than np.nonzero plus per-coordinate gathers.
-    z2d = z_all.reshape(h, w)
-    dense = np.empty((h, w, 3), dtype=np.float32)
-    np.multiply(z2d, x_n, out=dense[..., 0])
-    np.multiply(z2d, y_row[:, None], out=dense[..., 1])
-    dense[..., 2] = z2d
-    pts = np.compress(valid, dense.reshape(-1, 3), axis=0)
-    if not with_pixels:
-        return pts, None
-    grid = np.empty((h, w, 2), dtype=np.int32)
-    grid[..., 0] = np.arange(x0, x1, dtype=np.int32)[None, :]
-    grid[..., 1] = np.arange(y0, y1, dtype=np.int32)[:, None]
-    uv = np.compress(valid, grid.reshape(-1, 2), axis=0)
+    per_row = np.count_nonzero(valid, axis=1)
+    pts = np.empty((int(per_row.sum()), 3), dtype=np.float32)
+    uv = np.empty((pts.shape[0], 2), dtype=np.int32) if with_pixels else None
+    # Bands of rows: fill a small dense (rows, w, 3) buffer, reused across bands, and keep its
+    # valid entries with np.compress straight into the output. Far faster in numpy than
+    # np.nonzero plus per-coordinate gathers, and the buffers stay in cache instead of being
+    # fresh, page-faulting image-sized temporaries.
+    band = max(1, min(h, _BAND_PIXELS // max(w, 1)))
+    dense = np.empty((band, w, 3), dtype=np.float32)
+    grid = np.empty((band, w, 2), dtype=np.int32) if with_pixels else None
+    if grid is not None:
+        grid[..., 0] = np.arange(x0, x1, dtype=np.int32)[None, :]
+    pos = 0
+    for r0 in range(0, h, band):
+        r1 = min(h, r0 + band)
+        rows = r1 - r0
+        n_band = int(per_row[r0:r1].sum())
+        if n_band == 0:
+            continue
+        buf = dense[:rows]
+        np.multiply(win[r0:r1], scale_m, out=buf[..., 2], dtype=np.float32, casting="unsafe")
+        x_n = x_col[None, :]
+        if skew != 0.0:
+            x_n = x_n - np.float32(skew / fx) * y_row[r0:r1, None]
+        np.multiply(buf[..., 2], x_n, out=buf[..., 0])
+        np.multiply(buf[..., 2], y_row[r0:r1, None], out=buf[..., 1])
+        keep = valid[r0:r1].reshape(-1)
+        np.compress(keep, buf.reshape(-1, 3), axis=0, out=pts[pos : pos + n_band])
+        if uv is not None and grid is not None:
+            gbuf = grid[:rows]
+            gbuf[..., 1] = np.arange(y0 + r0, y0 + r1, dtype=np.int32)[:, None]
+            np.compress(keep, gbuf.reshape(-1, 2), axis=0, out=uv[pos : pos + n_band])
+        pos += n_band
     return pts, uv
 
 

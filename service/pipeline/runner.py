@@ -265,17 +265,21 @@ class PosePipeline:
             raise DepthError("refine=icp needs a depth image", field="depth")
         if q.refine not in ("none", "icp"):
             raise InputError(f"refine must be 'none' or 'icp', got {q.refine!r}", field="refine")
-        t_pre = time.perf_counter()
-        job = await asyncio.to_thread(self._detector_job, q.rgb)
-        pre_ms = (time.perf_counter() - t_pre) * 1000.0
-        det, det_t = await self.detector_worker.submit(job, deadline=q.deadline)
-        t_crop = time.perf_counter()
-        crops = await asyncio.to_thread(self._crops, q, det)
-        crop_ms = (time.perf_counter() - t_crop) * 1000.0
-        pose_results: list[tuple[dict[str, np.ndarray], ItemTiming]] = []
-        if crops:
-            pose_results = await self.pose_worker.submit_many(
-                [c.job for c in crops], deadline=q.deadline
+        # announce this request to both stages so their batches wait for it, and only for it
+        with self.detector_worker.incoming() as det_in, self.pose_worker.incoming() as pose_in:
+            t_pre = time.perf_counter()
+            job = await asyncio.to_thread(self._detector_job, q.rgb)
+            pre_ms = (time.perf_counter() - t_pre) * 1000.0
+            det, det_t = await self.detector_worker.submit(
+                job, deadline=q.deadline, incoming=det_in
+            )
+            t_crop = time.perf_counter()
+            crops = await asyncio.to_thread(self._crops, q, det)
+            crop_ms = (time.perf_counter() - t_crop) * 1000.0
+            pose_results: list[
+                tuple[dict[str, np.ndarray], ItemTiming]
+            ] = await self.pose_worker.submit_many(
+                [c.job for c in crops], deadline=q.deadline, incoming=pose_in
             )
         outputs = [r for r, _ in pose_results]
         poses, solve_ms, refine_ms = await asyncio.to_thread(self._solve_all, crops, outputs, q)

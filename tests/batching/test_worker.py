@@ -197,3 +197,31 @@ async def test_a_hung_model_times_out_and_the_worker_recovers() -> None:
     finally:
         release.set()
         await w.stop()
+
+
+async def test_a_batch_waits_for_announced_items_only() -> None:
+    calls: list[list[int]] = []
+    w = await started(
+        BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=2000, queue_size=8)
+    )
+    try:
+        # nobody announced: the lone item goes at once instead of waiting 2 s for company
+        await w.submit(1, deadline=far())
+        assert calls == [[1]]
+        # two announced: the first waits for the second, which comes a little later
+        with w.incoming() as a, w.incoming() as b:
+            first = asyncio.ensure_future(w.submit(2, deadline=far(), incoming=a))
+            await asyncio.sleep(0.05)
+            second = asyncio.ensure_future(w.submit(3, deadline=far(), incoming=b))
+            await asyncio.gather(first, second)
+        assert calls[1] == [2, 3]
+        # an announcement withdrawn (the request failed before submitting) releases the batch
+        with w.incoming():
+            with w.incoming() as c:
+                pending = asyncio.ensure_future(w.submit(4, deadline=far(), incoming=c))
+                await asyncio.sleep(0.05)
+                assert not pending.done()  # still waiting for the other announced item
+        await pending
+        assert calls[2] == [4]
+    finally:
+        await w.stop()

@@ -86,3 +86,22 @@ def test_sample_points_deterministic_with_and_without_repeats() -> None:
         sample_points(np.zeros((0, 3)), 5)
     with pytest.raises(ShapeError):
         sample_points(pts, 0)
+
+
+def test_large_image_matches_a_direct_reference() -> None:
+    """An image spanning several internal row bands, against a plain np.nonzero reference."""
+    rng = np.random.default_rng(3)
+    d = rng.integers(300, 2000, (300, 200)).astype(np.uint16)
+    d[rng.random(d.shape) < 0.3] = 0
+    d[100:140] = 0  # whole bands without depth
+    mask = rng.random(d.shape) < 0.8
+    pts, uv = backproject_depth_with_pixels(d, K_LMO, 0.5, mask=mask, box_xyxy=(7, 3, 190, 290))
+    vv, uu = np.nonzero((d > 0) & mask)
+    keep = (uu >= 7) & (uu < 190) & (vv >= 3) & (vv < 290)
+    uu, vv = uu[keep], vv[keep]
+    z = d[vv, uu] * 0.5 / 1000.0
+    ref = np.stack(
+        [(uu - K_LMO[0, 2]) / K_LMO[0, 0] * z, (vv - K_LMO[1, 2]) / K_LMO[1, 1] * z, z], 1
+    )
+    np.testing.assert_array_equal(uv, np.stack([uu, vv], 1))
+    np.testing.assert_allclose(pts, ref, rtol=1e-5, atol=1e-7)

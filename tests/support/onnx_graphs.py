@@ -106,3 +106,19 @@ def densepose_model(
         {"rotation": rot, "confidence": conf},
         extra_nodes=extra, extra_outputs={"translation": ["B", 1, n, 3]},
     )
+
+
+def end2end_detector(
+    path: Path, input_hw: tuple[int, int], boxes_in_xyxy: np.ndarray, class_idx: list[int],
+    *, score: float = 0.9, slots: int = 8,
+) -> Path:
+    """End-to-end outputs padded to ``slots`` rows: boxes [B,M,4], scores [B,M], labels [B,M]."""
+    boxes = np.zeros((slots, 4), np.float32)
+    scores = np.zeros(slots, np.float32)
+    labels = np.zeros(slots, np.int64)
+    n = len(boxes_in_xyxy)
+    boxes[:n], scores[:n], labels[:n] = boxes_in_xyxy, score, class_idx
+    h, w = input_hw
+    return constant_model(
+        path, {"images": ["B", 3, h, w]}, {"boxes": boxes, "scores": scores, "labels": labels}
+    )

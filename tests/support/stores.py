@@ -51,7 +51,7 @@ def scene_images() -> tuple[bytes, bytes, np.ndarray]:
     return rgb_png.tobytes(), depth_png.tobytes(), depth.astype(np.float32)
 
 
-def _detection_box() -> tuple[np.ndarray, np.ndarray]:
+def detection_box() -> tuple[np.ndarray, np.ndarray]:
     """The box in detector-input pixels, and the image box the service will map it back to."""
     corners = project_points(box_keypoints_mm(BOX_MM)[:8], R_TRUE, T_TRUE_MM, K)
     box_img = np.array([*corners.min(axis=0) - 4, *corners.max(axis=0) + 4])
@@ -133,7 +133,7 @@ _OUT_SPECS = {
 def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
     """A store with a detector and one pipeline ``test-<kind>`` per kind, all on one scene."""
     rgb_png, depth_png, depth_mm = scene_images()
-    box_in, box_img = _detection_box()
+    box_in, box_img = detection_box()
     yolov8_detector(root / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1)
     _write(root, "models/det/manifest.json", _manifest(
         "det", "detector", "yolov8", {"images": ([-1, 3, *DET_INPUT], "float32")},

@@ -1,4 +1,4 @@
-"""Shared fixtures for the training tests: skip cleanly where the [train] extra or EGL is missing."""
+"""Fixtures of the training tests: skip cleanly where the [train] extra or EGL is missing."""
 
 from __future__ import annotations
 
