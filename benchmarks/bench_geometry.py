@@ -58,7 +58,8 @@ def _medians_us(
     waiting for a core)."""
     for _ in range(3):
         fn()
-    wall, cpu = [], []
+    wall: list[float] = []
+    cpu: list[float] = []
     start = time.perf_counter()
     while len(wall) < max_reps and (time.perf_counter() - start < min_time_s or len(wall) < 20):
         c0, t0 = time.thread_time(), time.perf_counter()

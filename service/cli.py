@@ -6,6 +6,7 @@ import argparse
 import importlib
 import json
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -129,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # small matrix products in the solvers run beside onnxruntime's threads; a second BLAS
+    # thread per call only fights them for the cores (set before numpy loads)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser().parse_args(argv)
     return int(args.func(args) or 0)
 

@@ -72,6 +72,21 @@ def load_trained(name: str) -> tuple[nn.Module, dict]:
                    "history": ck["history"]}
 
 
+def _declare_output_shapes(path: Path, shapes: list[tuple[int, ...]]) -> None:
+    """Write the fixed non-batch dims of the outputs into the graph (the tracer leaves them
+    symbolic after flatten/cat), so the manifest check sees the real shapes."""
+    import onnx
+
+    m = onnx.load(str(path))
+    for out, shape in zip(m.graph.output, shapes, strict=True):
+        dims = out.type.tensor_type.shape.dim
+        dims[0].dim_param = "batch"
+        for d, v in zip(list(dims)[1:], shape, strict=True):
+            d.dim_value = int(v)
+    onnx.checker.check_model(m)
+    onnx.save(m, str(path))
+
+
 def export_one(name: str, store: Path, threads: int = 2) -> dict:
     import onnxruntime as ort
 
@@ -85,12 +100,13 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
     dyn = {n: {0: "batch"} for n in in_names + out_names}
     torch.onnx.export(model, tens, str(dest), input_names=in_names, output_names=out_names,
                       dynamic_axes=dyn, opset_version=17, dynamo=False)
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(str(dest), so, providers=["CPUExecutionProvider"])
     with torch.no_grad():
         ref = model(*tens)
     ref = ref if isinstance(ref, tuple) else (ref,)
+    _declare_output_shapes(dest, [tuple(r.shape[1:]) for r in ref])
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = threads
+    sess = ort.InferenceSession(str(dest), so, providers=["CPUExecutionProvider"])
     got = sess.run(None, inputs)
     diff = max(float(np.abs(r.numpy() - g).max()) for r, g in zip(ref, got, strict=True))
     timings = {}

@@ -10,7 +10,7 @@ import argparse
 import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812
-from torch.utils.data import DataLoader
+from torch.utils.data import ConcatDataset, DataLoader
 
 from training.datasets import Cache, DetectorSet, build_cache, collate_detector
 from training.nets import Detector
@@ -87,7 +87,8 @@ def detector_loss(model: Detector, batch: tuple) -> tuple[torch.Tensor, dict[str
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train the LM-O detector")
     ap.add_argument("--data", default="training/data/lmo_syn")
-    ap.add_argument("--split", default="train")
+    ap.add_argument("--split", action="append",
+                    help="BOP split(s) under --data to train on (repeatable; default train)")
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=2e-3)
@@ -99,20 +100,24 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
-    cache = Cache(build_cache(f"{a.data}/{a.split}", f"{a.data}/cache_{a.split}"))
-    ds = DetectorSet(cache, INPUT_HW, augment=True, seed=a.seed)
+    splits = a.split or ["train"]
+    parts = [DetectorSet(Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")), INPUT_HW,
+                         augment=True, seed=a.seed) for s in splits]
+    ds = ConcatDataset(parts)
     model = Detector(width=a.width)
     steps = len(ds) // a.batch
 
     def loader(epoch: int) -> DataLoader:
-        ds.epoch = epoch
+        for p in parts:
+            p.epoch = epoch
         g = torch.Generator().manual_seed(a.seed * 1000 + epoch)
         return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True,
                           collate_fn=collate_detector, generator=g)
 
     train("lmo-detector", model, loader, detector_loss, a.epochs, a.lr, a.max_minutes,
           a.resume, steps, extra={"width": a.width, "input_hw": INPUT_HW,
-                                  "frames": len(ds), "data": a.data, "seed": a.seed,
+                                  "frames": len(ds), "data": a.data, "splits": splits,
+                                  "seed": a.seed,
                                   "batch": a.batch})
 
 

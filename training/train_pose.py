@@ -10,7 +10,7 @@ import argparse
 
 import torch
 from torch.nn import functional as F  # noqa: N812
-from torch.utils.data import DataLoader
+from torch.utils.data import ConcatDataset, DataLoader
 
 from training.datasets import Cache, PoseSet, build_cache
 from training.nets import Keypoints2D, Keypoints3D
@@ -72,15 +72,13 @@ def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
     return Keypoints3D(size=cfg["size"], width=w)
 
 
-def _detach_loss_parts(parts: dict) -> dict[str, float]:
-    return {k: float(v) for k, v in parts.items()}
-
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train a bundled pose model")
     ap.add_argument("--kind", choices=sorted(CONFIGS), required=True)
     ap.add_argument("--data", default="training/data/lmo_syn")
-    ap.add_argument("--split", default="train")
+    ap.add_argument("--split", action="append",
+                    help="BOP split(s) under --data to train on (repeatable; default train)")
     ap.add_argument("--epochs", type=int, default=15)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=2e-3)
@@ -92,20 +90,24 @@ def main(argv: list[str] | None = None) -> None:
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     cfg = CONFIGS[a.kind]
-    cache = Cache(build_cache(f"{a.data}/{a.split}", f"{a.data}/cache_{a.split}"))
-    ds = PoseSet(cache, cfg["size"], cfg["padding"], cfg["num_points"], augment=True, seed=a.seed,
-                 mask_size=cfg.get("mask_size", 0))
+    splits = a.split or ["train"]
+    parts = [PoseSet(Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")), cfg["size"],
+                     cfg["padding"], cfg["num_points"], augment=True, seed=a.seed,
+                     mask_size=cfg.get("mask_size", 0)) for s in splits]
+    ds = ConcatDataset(parts)
     model = build_model(a.kind)
     loss_fn = kp2d_loss if a.kind == "kp2d" else kp3d_loss
 
     def loader(epoch: int) -> DataLoader:
-        ds.epoch = epoch
+        for p in parts:
+            p.epoch = epoch
         g = torch.Generator().manual_seed(a.seed * 1000 + epoch)
         return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True, generator=g)
 
     train(cfg["name"], model, loader, loss_fn, a.epochs, a.lr, a.max_minutes, a.resume,
-          len(ds) // a.batch, extra={**cfg, "frames": len(cache.rgb), "crops": len(ds),
-                                     "data": a.data, "seed": a.seed, "batch": a.batch})
+          len(ds) // a.batch, extra={**cfg, "frames": sum(len(p.c.rgb) for p in parts),
+                                     "crops": len(ds), "data": a.data, "splits": splits,
+                                     "seed": a.seed, "batch": a.batch})
 
 
 if __name__ == "__main__":

@@ -68,7 +68,7 @@ async def run_bench(
     max_requests: int | None = None,
     path: str = "/v1/pose",
     api_key: str | None = None,
-    timeout_s: float = 60.0,
+    timeout_s: float = 30.0,
     progress: TextIO | None = sys.stderr,
     label: str = "sextant",
 ) -> dict[str, Any]:
@@ -189,7 +189,7 @@ def add_bench_parser(subparsers: argparse._SubParsersAction) -> None:
     depth.add_argument("--no-depth", dest="depth", action="store_false", help="never send depth")
     p.add_argument("--path", default="/v1/pose", help="endpoint path (default /v1/pose)")
     p.add_argument("--api-key", default=None, help="sent as Authorization: Bearer")
-    p.add_argument("--timeout", type=parse_duration, default=60.0, help="per request")
+    p.add_argument("--timeout", type=parse_duration, default=30.0, help="per request (default 30s)")
     p.add_argument("--out", type=Path, default=Path("bench-out"), help="report folder")
     p.add_argument("--label", default="sextant", help="series name in the report")
     p.add_argument("--quiet", action="store_true", help="no progress line")

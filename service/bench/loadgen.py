@@ -130,15 +130,22 @@ async def _send(
 
 
 class Progress:
-    """A live one-line status on a terminal stream, rewritten in place."""
+    """A live status line: rewritten in place on a terminal, one line every few seconds
+    elsewhere (a log file or a pipe)."""
 
-    def __init__(self, stream: TextIO | None, label: str) -> None:
+    def __init__(self, stream: TextIO | None, label: str, every_s: float = 3.0) -> None:
         self.stream = stream
         self.label = label
+        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
+        self.every_s = every_s
+        self._last = -1e9
 
-    def show(self, run: StepRun, elapsed_s: float, total_s: float) -> None:
+    def show(self, run: StepRun, elapsed_s: float, total_s: float, *, final: bool = False) -> None:
         if self.stream is None:
             return
+        if not (self.tty or final or elapsed_s - self._last >= self.every_s):
+            return
+        self._last = elapsed_s
         done = len(run.samples)
         errors = sum(1 for s in run.samples if s.status != 200)
         measured = max(elapsed_s - run.config.warmup_s, 0.0)
@@ -146,14 +153,15 @@ class Progress:
         recent = sorted(s.latency_ms for s in run.samples[-200:])
         p50 = recent[len(recent) // 2] if recent else 0.0
         phase = "warmup" if elapsed_s < run.config.warmup_s else "measure"
-        self.stream.write(
-            f"\r{self.label} {phase} {elapsed_s:5.1f}/{total_s:.1f} s  done {done}  "
-            f"errors {errors}  {rate:7.1f} req/s  p50 {p50:7.1f} ms \x1b[K"
+        text = (
+            f"{self.label} {phase} {elapsed_s:5.1f}/{total_s:.1f} s  done {done}  "
+            f"errors {errors}  {rate:7.1f} req/s  p50 {p50:7.1f} ms"
         )
+        self.stream.write(f"\r{text}\x1b[K" if self.tty else text + "\n")
         self.stream.flush()
 
     def end(self) -> None:
-        if self.stream is not None:
+        if self.stream is not None and self.tty:
             self.stream.write("\n")
             self.stream.flush()
 
@@ -236,7 +244,7 @@ async def run_step(
     *,
     path: str = "/v1/pose",
     headers: dict[str, str] | None = None,
-    timeout_s: float = 60.0,
+    timeout_s: float = 30.0,
     progress: TextIO | None = sys.stderr,
     label: str = "",
     transport: httpx.AsyncBaseTransport | None = None,
@@ -273,7 +281,7 @@ async def run_step(
             await loop(client, path, requests, run, t_step)
         finally:
             watcher.cancel()
-        shower.show(run, time.monotonic() - t_step, total_s)
+        shower.show(run, time.monotonic() - t_step, total_s, final=True)
         shower.end()
         last_end = max(
             (s.started_s + s.latency_ms / 1000.0 for s in run.samples), default=config.warmup_s

@@ -32,7 +32,7 @@ def _nice_ticks(lo: float, hi: float, n: int = 5) -> list[float]:
 
 
 def _fmt(v: float) -> str:
-    return f"{v:g}" if abs(v) < 1e4 else f"{v:.0e}"
+    return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0e}"
 
 
 def line_chart(
@@ -47,7 +47,7 @@ def line_chart(
     """(H, W, 3) uint8 BGR chart; x on a log2 scale by default (concurrency 1, 2, 4, ...)."""
     h, w = size
     img = np.full((h, w, 3), 255, np.uint8)
-    left, right, top, bottom = 70, 20, 40, 55
+    left, right, top, bottom = 70, 20, 62, 55
     xs = [x for s in series for x in s.x]
     ys = [y for s in series for y in s.y if math.isfinite(y)]
     cv2.putText(img, title, (left, 25), _FONT, 0.6, (0, 0, 0), 1, cv2.LINE_AA)
@@ -73,7 +73,12 @@ def line_chart(
         _, v = px(min(xs), t)
         cv2.line(img, (left, v), (w - right, v), (230, 230, 230), 1)
         cv2.putText(img, _fmt(t), (5, v + 4), _FONT, 0.4, (60, 60, 60), 1, cv2.LINE_AA)
-    for x in sorted(set(xs)):
+    x_ticks = (
+        sorted(set(xs))
+        if log2_x
+        else [t for t in _nice_ticks(min(xs), max(xs)) if min(xs) <= t <= max(xs)]
+    )
+    for x in x_ticks:
         u, _ = px(x, y_lo)
         cv2.line(img, (u, h - bottom), (u, h - bottom + 4), (60, 60, 60), 1)
         cv2.putText(
@@ -89,11 +94,10 @@ def line_chart(
             cv2.line(img, a, b, colour, 2, cv2.LINE_AA)
         for p in pts:
             cv2.circle(img, p, 4, colour, -1, cv2.LINE_AA)
-        ly = top + 35 + 18 * i
-        cv2.line(img, (w - right - 170, ly - 4), (w - right - 150, ly - 4), colour, 2)
-        cv2.putText(
-            img, s.label[:22], (w - right - 145, ly), _FONT, 0.42, (0, 0, 0), 1, cv2.LINE_AA
-        )
+        # legend in the top margin, left to right
+        lx = left + sum(40 + 8 * len(t.label[:22]) for t in series[:i])
+        cv2.line(img, (lx, top - 14), (lx + 20, top - 14), colour, 2)
+        cv2.putText(img, s.label[:22], (lx + 25, top - 10), _FONT, 0.42, (0, 0, 0), 1, cv2.LINE_AA)
     return img
 
 

@@ -61,16 +61,15 @@ def summarise_step(run: StepRun) -> dict[str, Any]:
     timed = [s.timings_ms for s in ok if s.timings_ms]
 
     def med(key: str) -> float | None:
-        v = _median([float(t.get(key, 0.0)) for t in timed])
+        v = _median([float(t[key]) for t in timed if key in t])
         return round(v, 3) if v is not None else None
 
     server = None
     if timed:
-        model = _median([float(t.get("detect", 0.0)) + float(t.get("pose", 0.0)) for t in timed])
+        model = _median([float(t["detect"]) + float(t["pose"]) for t in timed if "detect" in t])
         total = med("total")
-        overhead = _median(
-            [s.latency_ms - float(s.timings_ms["total"]) for s in ok if s.timings_ms]
-        )
+        pairs = [(s.latency_ms, s.timings_ms) for s in ok if s.timings_ms]
+        overhead = _median([lat - float(t["total"]) for lat, t in pairs if "total" in t])
         server = {
             "queue_wait": med("queue_wait"),
             "model": round(model, 3) if model is not None else None,
@@ -121,6 +120,7 @@ def machine_info() -> dict[str, Any]:
         if hasattr(os, "sched_getaffinity")
         else os.cpu_count(),
         "python": platform.python_version(),
+        "load_avg_1m": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
         "platform": platform.platform(),
     }
 

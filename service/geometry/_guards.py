@@ -34,7 +34,7 @@ def all_finite(a: NDArray[Any]) -> bool:
 
 def as_points(a: ArrayLike, dim: int, name: str, *, finite: bool = True) -> NDArray[np.float64]:
     """``a`` as a float64 ``(N, dim)`` array; ShapeError on a wrong shape or non-finite entry."""
-    arr = np.asarray(a, dtype=np.float64)
+    arr = np.ascontiguousarray(a, dtype=np.float64)  # OpenCV wants contiguous rows
     if arr.ndim != 2 or arr.shape[1] != dim:
         raise ShapeError(f"{name} must have shape (N, {dim}), got {arr.shape}", field=name)
     if finite and not all_finite(arr):

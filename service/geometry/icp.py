@@ -132,12 +132,10 @@ def refine_icp(
         R = dR @ R
         t = dR @ t + dt
         # bound on the largest model-point displacement caused by this update: the centroid's
-        # move plus the rotation's at most |dR - I|_2 * radius about it
+        # move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 = sqrt(3 - tr dR)
         c = X.mean(axis=0)
-        move = (
-            float(np.linalg.norm(dR @ c + dt - c))
-            + float(np.linalg.norm(dR - np.eye(3), 2)) * radius
-        )
+        rot_gap = math.sqrt(max(0.0, 3.0 - float(dR[0, 0] + dR[1, 1] + dR[2, 2])))
+        move = float(np.linalg.norm(dR @ c + dt - c)) + rot_gap * radius
         if stride > 1:
             if move < _COARSE_SWITCH * tolerance_mm:
                 stride, P_cur = 1, Pm

@@ -75,10 +75,14 @@ def _usable_indices(
 def _check_spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> None:
     """DegenerateInput when the object points are (near) collinear or the image points coincide."""
     c = P - P.sum(axis=0) * (1.0 / P.shape[0])
-    sv = cv2.SVDecomp(c.T @ c, flags=cv2.SVD_NO_UV)[0].ravel()
-    if not sv[0] > 0 or sv[1] < (_COLLINEAR_RATIO**2) * sv[0]:
+    (a, b, d), (_, e, f), (_, _, g) = (c.T @ c).tolist()
+    # second invariant of the scatter matrix = sum of the products of its eigenvalue pairs:
+    # (near) zero relative to trace^2 iff at most one direction has spread, i.e. collinear
+    trace = a + e + g
+    minors = a * e + a * g + e * g - b * b - d * d - f * f
+    if not trace > 0 or minors < _COLLINEAR_RATIO**2 * trace * trace:
         raise DegenerateInput("object points are collinear or coincide", field="pts_obj_mm")
-    if float((uv.max(axis=0) - uv.min(axis=0)).max()) < 1e-9:
+    if float(np.abs(uv - uv[0]).max()) < 1e-9:
         raise DegenerateInput("image points coincide", field="uv_px")
 
 
@@ -132,7 +136,7 @@ def _solve(
         ok, rvec, tvec = cv2.solvePnP(P, uv, K, None, flags=flag)
     except cv2.error:
         return None
-    if not ok or not (all_finite(rvec) and all_finite(tvec)):
+    if not ok or not math.isfinite(float(rvec.sum()) + float(tvec.sum())):
         return None
     return np.asarray(rvec, dtype=np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
 
@@ -238,16 +242,18 @@ def _finish(
 ) -> PnPResult:
     R = _rotation(rvec)
     t = tvec.reshape(3).copy()
-    if not (all_finite(R) and all_finite(t)):
-        raise SolverFailed("PnP produced a non-finite pose")
+    # a non-finite R or t makes these errors non-finite too: one check covers all three
     e2 = _sq_errors(P[inliers], uv[inliers], K, R, t) if e2_all is None else e2_all[inliers]
     count = int(np.count_nonzero(inliers))
     if count < min_inliers:
         raise SolverFailed(f"PnP kept {count} inliers, fewer than min_inliers={min_inliers}")
     if not all_finite(e2):
-        raise SolverFailed("PnP pose puts inlier points behind the camera")
-    mask = np.zeros(n_total, dtype=bool)
-    mask[usable_idx[inliers]] = True
+        raise SolverFailed("PnP pose is non-finite or puts inlier points behind the camera")
+    if usable_idx.size == n_total:
+        mask = inliers.copy()
+    else:
+        mask = np.zeros(n_total, dtype=bool)
+        mask[usable_idx[inliers]] = True
     return PnPResult(R, t, mask, float(np.sqrt(e2).sum()) / count, count)
 
 
@@ -462,6 +468,7 @@ def solve_pnp_uncertainty(
     R0 = np.asarray(init.R_cam_from_obj, dtype=np.float64)
     rvec0 = np.asarray(cv2.Rodrigues(R0)[0], dtype=np.float64).reshape(3)
     P, uv = P_all[idx], uv_all[idx]
+    _check_spread(P, uv)
     rvec, tvec = _lm_refine(
         P, uv, Km, rvec0, np.asarray(init.t_cam_from_obj_mm, np.float64), whiten=W_all[idx]
     )

@@ -107,6 +107,7 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         vectors,
         hypotheses=ctx.solver.voting_hypotheses,
         cosine_threshold=ctx.solver.voting_cosine,
+        min_pixels=ctx.solver.min_mask_pixels,
     )
     px_per_map = ctx.window.side / s
     uv_px = ctx.window.to_image_px(vote.means_px / s)

@@ -10,26 +10,16 @@ import numpy as np
 import pytest
 
 from service.cli import main
-from tests.api.test_live import free_port, start_server, wait_ready
-from tests.support.stores import Scenario
 
 pytestmark = pytest.mark.live
 
 
 def test_bench_against_a_live_server(
-    scenario: Scenario, inputs_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    live_url: str, inputs_dir: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    proc = start_server(scenario.store, port)
-    try:
-        wait_ready(url, proc)
-        out = tmp_path / "report"
-        code = main(["bench", "--url", url, "--inputs", str(inputs_dir), "--concurrency", "1,4",
-                     "--duration", "1.5s", "--warmup", "0.5s", "--out", str(out)])  # fmt: skip
-    finally:
-        proc.terminate()
-        proc.wait(20)
+    out = tmp_path / "report"
+    code = main(["bench", "--url", live_url, "--inputs", str(inputs_dir), "--concurrency", "1,4",
+                 "--duration", "1.5s", "--warmup", "0.5s", "--out", str(out)])  # fmt: skip
     assert code == 0
     captured = capsys.readouterr()
     assert "req/s" in captured.err  # the progress line

@@ -88,7 +88,8 @@ def _with_real_images(case: Any, s: Scenario) -> bool:
     """Swap a positive case's image and camera for decodable ones; keep its fuzzed options."""
     if case.meta is None or case.meta.generation.mode.is_negative or not isinstance(case.body, dict):
         return False
-    body = {k: v for k, v in case.body.items() if not k.startswith("depth")}
+    # deadlines and depth inputs have their own tests; a fuzzed 1 ms deadline is a correct 504
+    body = {k: v for k, v in case.body.items() if not k.startswith("depth") and k != "timeout_ms"}
     if case.media_type == "multipart/form-data":
         body.update(rgb=s.rgb_png, camera=json.dumps(s.camera))
     elif case.media_type == "application/json":
@@ -111,5 +112,19 @@ def _with_real_images(case: Any, s: Scenario) -> bool:
 def test_pose_options_with_a_real_image(case: Any, scenario: Scenario) -> None:
     # the schema-valid options reach the detector, the pose model and the solvers
     if _with_real_images(case, scenario):
+        import time; kw = case.as_transport_kwargs(); print({k: (v if k != "json" and k!="data" else type(v)) for k, v in kw.items()}, flush=True); t0=time.monotonic(); open("/tmp/fuzz_status.txt","a").write(f"START {case.media_type} {dict((k,v) for k,v in case.body.items() if k not in ('rgb','rgb_base64','camera'))}\n")
         r = case.call_and_validate(checks=CHECKS[:-1])
         STATUSES.append(r.status_code)
+        open("/tmp/fuzz_status.txt","a").write(f"{case.media_type} {r.status_code} {time.monotonic()-t0:.2f} {dict((k,v) for k,v in case.body.items() if k not in ('rgb','rgb_base64','camera'))} {r.text[:150]}\n")
+
+
+def test_tmpprobe(scenario: Scenario) -> None:
+    import time
+    from schemathesis.python import asgi
+    s = scenario
+    body = {"rgb_base64": base64.b64encode(s.rgb_png).decode(), "camera": s.camera}
+    with asgi.get_client(APP) as c:
+        for i in range(3):
+            t0 = time.monotonic()
+            r = c.post("/v1/pose", json=body, timeout=30)
+            print(i, r.status_code, round(time.monotonic() - t0, 2), flush=True)

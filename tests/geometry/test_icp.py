@@ -35,7 +35,9 @@ def _blob(n: int, seed: int) -> np.ndarray:
     return pts
 
 
-def _scene(seed: int, noise: float):
+def _scene(
+    seed: int, noise: float
+) -> tuple[np.random.Generator, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """2000 model points; the observation is a denser, independent sample of the same surface
     (as depth is), posed and with Gaussian noise of ``noise`` mm per axis."""
     rng = np.random.default_rng(seed)

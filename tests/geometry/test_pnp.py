@@ -89,6 +89,14 @@ def test_weights_pull_towards_trusted_points() -> None:
     )
 
 
+def test_float32_and_strided_inputs() -> None:
+    R, t = random_pose(6)
+    wide = np.zeros((9, 4))
+    wide[:, :2] = project(KP, R, t, K_LMO)
+    res = solve_pnp_ransac(KP.astype(np.float32), wide[:, :2], K_LMO.astype(np.float32))
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 1e-3
+
+
 def test_zero_weight_and_nan_points_are_unused() -> None:
     R, t = random_pose(5)
     uv = project(KP, R, t, K_LMO)

@@ -11,7 +11,9 @@ from service.geometry.rigid import fit_rigid_ransac, kabsch, umeyama
 from service.geometry.transforms import rotation_angle_deg
 
 
-def _scene(seed: int, n: int, noise: float = 0.0):
+def _scene(
+    seed: int, n: int, noise: float = 0.0
+) -> tuple[np.random.Generator, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     R = Rotation.random(random_state=seed).as_matrix()
     t = rng.uniform(-100, 100, 3) + [0, 0, 700]

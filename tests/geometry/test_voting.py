@@ -9,7 +9,9 @@ from service.errors import DegenerateInput, ShapeError
 from service.geometry.voting import vote_keypoints
 
 
-def _field(kps: np.ndarray, size: int, noise_rad: float, seed: int, radius: float = 25.0):
+def _field(
+    kps: np.ndarray, size: int, noise_rad: float, seed: int, radius: float = 25.0
+) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     yy, xx = np.mgrid[:size, :size]
     c = (size - 1) / 2
