@@ -30,8 +30,17 @@ lint: $(VENV)/.installed-test
 	$(BIN)/ruff check service tests
 	$(BIN)/mypy service
 
+$(VENV)/.installed-bench: pyproject.toml | $(VENV)/.installed-test
+	$(BIN)/python -m pip install -q -e '.[test,bench]'
+	touch $@
+
 bench-geometry: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/bench_geometry.py
+
+# the performance report: raw onnxruntime, in-process pipeline, HTTP service, naive and
+# LitServe baselines, scaling; writes docs/performance.md (about 5 minutes)
+bench: $(VENV)/.installed-bench
+	$(BIN)/python benchmarks/perf_report.py --store $(STORE) $(BENCH_ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -67,57 +67,49 @@ paths:
         '400':
           description: unreadable image, bad camera, depth of another size, refused URL
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: missing or wrong API key (when keys are configured)
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: unknown pipeline
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: body or image too large
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '415':
           description: unsupported media type
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: validation failed
-          content:
-            application/problem+json: {}
-            application/json:
+          content: &id001
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '503':
           description: a queue is full or the models are still warming up (see Retry-After)
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '504':
           description: deadline exceeded
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
   /v1/pose/render:
@@ -178,57 +170,46 @@ paths:
         '400':
           description: unreadable image, bad camera, depth of another size, refused URL
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '401':
           description: missing or wrong API key (when keys are configured)
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '404':
           description: unknown pipeline
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '413':
           description: body or image too large
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '415':
           description: unsupported media type
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '422':
           description: validation failed
-          content:
-            application/problem+json: {}
-            application/json:
-              schema:
-                $ref: '#/components/schemas/Problem'
+          content: *id001
         '503':
           description: a queue is full or the models are still warming up (see Retry-After)
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
         '504':
           description: deadline exceeded
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
   /v1/models:
@@ -244,6 +225,9 @@ paths:
             application/json:
               schema:
                 $ref: '#/components/schemas/ModelsResponse'
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
   /v1/models/{name}:
     get:
       tags:
@@ -266,17 +250,16 @@ paths:
                 $ref: '#/components/schemas/PipelineOut'
         '404':
           content:
-            application/problem+json: {}
-            application/json:
+            application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
           description: unknown pipeline
         '422':
-          description: Validation Error
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/HTTPValidationError'
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
   /healthz:
     get:
       tags:
@@ -320,6 +303,9 @@ paths:
           description: exposition format
           content:
             text/plain: {}
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
 components:
   schemas:
     BatchOut:
@@ -356,15 +342,6 @@ components:
       - max_delay_ms
       - queue_size
       title: BatchingOut
-    HTTPValidationError:
-      properties:
-        detail:
-          items:
-            $ref: '#/components/schemas/ValidationError'
-          type: array
-          title: Detail
-      type: object
-      title: HTTPValidationError
     Health:
       properties:
         status:
@@ -640,43 +617,6 @@ components:
       - timings_ms
       - batch
       title: PoseResponse
-    Problem:
-      properties:
-        type:
-          type: string
-          title: Type
-        title:
-          type: string
-          title: Title
-        status:
-          type: integer
-          title: Status
-        detail:
-          type: string
-          title: Detail
-        instance:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Instance
-        request_id:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Request Id
-        field:
-          anyOf:
-          - type: string
-          - type: 'null'
-          title: Field
-      type: object
-      required:
-      - type
-      - title
-      - status
-      - detail
-      title: Problem
-      description: RFC 9457 problem details.
     SolverOut:
       properties:
         method:
@@ -759,32 +699,6 @@ components:
           default: 0.0
       type: object
       title: Timings
-    ValidationError:
-      properties:
-        loc:
-          items:
-            anyOf:
-            - type: string
-            - type: integer
-          type: array
-          title: Location
-        msg:
-          type: string
-          title: Message
-        type:
-          type: string
-          title: Error Type
-        input:
-          title: Input
-        ctx:
-          type: object
-          title: Context
-      type: object
-      required:
-      - loc
-      - msg
-      - type
-      title: ValidationError
     CameraIn:
       additionalProperties: false
       properties:
@@ -907,4 +821,44 @@ components:
       required:
       - camera
       title: PoseRequestJSON
+      type: object
+    Problem:
+      description: RFC 9457 problem details.
+      properties:
+        type:
+          title: Type
+          type: string
+        title:
+          title: Title
+          type: string
+        status:
+          title: Status
+          type: integer
+        detail:
+          title: Detail
+          type: string
+        instance:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          title: Instance
+        request_id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          title: Request Id
+        field:
+          anyOf:
+          - type: string
+          - type: 'null'
+          default: null
+          title: Field
+      required:
+      - type
+      - title
+      - status
+      - detail
+      title: Problem
       type: object

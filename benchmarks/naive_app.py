@@ -62,12 +62,12 @@ class DirectPipeline:
         """One image: detector at batch 1, then the pose model once per crop (batch 1)."""
         p = self.pipeline
         t0 = time.perf_counter()
-        job = p._detector_job(q.rgb)
+        job = p.detector_job(q.rgb)
         det = self.detect([job])[0]
         if isinstance(det, Exception):
             raise det
         t1 = time.perf_counter()
-        crops = p._crops(q, det)
+        crops = p.crops(q, det)
         outputs = []
         for c in crops:
             out = self.pose([c.job])[0]
@@ -75,16 +75,16 @@ class DirectPipeline:
                 raise out
             outputs.append(out)
         t2 = time.perf_counter()
-        poses, solve_ms, _ = p._solve_all(crops, outputs, q)
+        poses, solve_ms, _ = p.solve_all(crops, outputs, q)
         ms = {"detect": (t1 - t0) * 1e3, "pose": (t2 - t1) * 1e3, "solve": solve_ms}
         return poses, ms
 
     def estimate_batch(self, queries: list[PoseQuery]) -> list[list[PoseEstimate] | Exception]:
         """Several images: one detector call for all, one pose-model call for all their crops."""
         p = self.pipeline
-        dets = self.detect([p._detector_job(q.rgb) for q in queries])
+        dets = self.detect([p.detector_job(q.rgb) for q in queries])
         crops = [
-            p._crops(q, d) if not isinstance(d, Exception) else []
+            p.crops(q, d) if not isinstance(d, Exception) else []
             for q, d in zip(queries, dets, strict=True)
         ]
         flat = [c.job for cs in crops for c in cs]
@@ -97,7 +97,7 @@ class DirectPipeline:
             if isinstance(d, Exception) or bad is not None:
                 results.append(d if isinstance(d, Exception) else bad)  # type: ignore[arg-type]
                 continue
-            results.append(p._solve_all(cs, mine, q)[0])
+            results.append(p.solve_all(cs, mine, q)[0])
         return results
 
 

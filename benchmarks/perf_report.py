@@ -237,7 +237,7 @@ def _query(rt: Runtime, p: PosePipeline, frame: Frame, max_det: int = 50) -> Pos
 def objects_scaling(rt: Runtime, p: PosePipeline, frame: Frame, budget_s: float) -> list[dict]:
     """Crop, pose-model and solve time for K copies of the frame's best detection."""
     q = _query(rt, p, frame, max_det=max(OBJECT_COUNTS))
-    det = p.detector_worker.run_now([p._detector_job(q.rgb)])[0]
+    det = p.detector_worker.run_now([p.detector_job(q.rgb)])[0]
     if isinstance(det, Exception) or len(det) == 0:
         h, w = q.rgb.shape[:2]
         det = Detections(
@@ -255,11 +255,11 @@ def objects_scaling(rt: Runtime, p: PosePipeline, frame: Frame, budget_s: float)
         start = time.perf_counter()
         while time.perf_counter() - start < budget_s or len(solve_ms) < 5:
             t0 = time.perf_counter()
-            crops = p._crops(q, dk)
+            crops = p.crops(q, dk)
             t1 = time.perf_counter()
             outs = p.pose_worker.run_now([c.job for c in crops]) if crops else []
             t2 = time.perf_counter()
-            _, s_ms, _ = p._solve_all(crops, list(outs), q)
+            _, s_ms, _ = p.solve_all(crops, list(outs), q)
             crop_ms.append((t1 - t0) * 1e3)
             pose_ms.append((t2 - t1) * 1e3)
             solve_ms.append(s_ms)

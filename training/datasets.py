@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 
 from training.bop_io import load_split, read_depth_mm, read_rgb
 from training.crops import box_points, crop_square, crop_window, normalise
-from training.lmo import OBJ_IDS, all_keypoints_mm
+from training.lmo import OBJ_IDS, all_keypoints_mm, models_info
 
 INST_DTYPE = np.dtype([("frame", "i4"), ("k", "i4"), ("cls", "i4"), ("R", "f8", (9,)),
                        ("t_mm", "f8", (3,)), ("bbox_visib", "f4", (4,)), ("visib", "f4"),
@@ -149,9 +149,10 @@ def jitter_box(rng: np.random.Generator, box: np.ndarray, amount: float) -> np.n
 class PoseSet(Dataset):
     """Crops (and depth points) of single instances with their keypoint targets.
 
-    Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised, and with mask_size the
+    Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised (and kp2d_sym: the keypoints
+    under the object's symmetry, equal to kp2d for non-symmetric objects), with mask_size the
     visible mask of the crop [mask_size, mask_size] (float 0/1); with num_points also kp3d [K,3]
-    metres minus the point centroid, points [N,3], point_on_obj [N] (float 0/1).
+    metres minus the point centroid (and kp3d_sym), points [N,3], point_on_obj [N] (float 0/1).
     """
 
     def __init__(self, cache: Cache, size: int, padding: float, num_points: int, augment: bool,
@@ -163,6 +164,15 @@ class PoseSet(Dataset):
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
         self.kp_mm = all_keypoints_mm().astype(np.float64)
+        # keypoints under each object's first discrete symmetry (itself when there is none): the
+        # losses take the nearer of the two, so symmetric objects have one well-defined target
+        info = models_info()
+        self.kp_sym_mm = self.kp_mm.copy()
+        for ci, o in enumerate(OBJ_IDS):
+            syms = info[o].get("symmetries_discrete", [])
+            if syms:
+                S = np.array(syms[0], np.float64).reshape(4, 4)
+                self.kp_sym_mm[ci] = self.kp_mm[ci] @ S[:3, :3].T + S[:3, 3]
         self.epoch = 0
 
     def __len__(self) -> int:
@@ -182,13 +192,16 @@ class PoseSet(Dataset):
             crop = color_jitter(rng, crop)
         K = self.c.K[f]
         R = row["R"].reshape(3, 3)
-        kp_cam_mm = self.kp_mm[row["cls"]] @ R.T + row["t_mm"]
-        uv = kp_cam_mm @ K.T
-        uv = uv[:, :2] / uv[:, 2:3]
-        kp2d = (uv - np.array(win[:2])) / win[2]
         out = {"image": torch.from_numpy(normalise(crop)),
-               "cls": torch.tensor(int(row["cls"])),
-               "kp2d": torch.from_numpy(kp2d.astype(np.float32))}
+               "cls": torch.tensor(int(row["cls"]))}
+        kp_cam = {}
+        for suffix, kps in (("", self.kp_mm), ("_sym", self.kp_sym_mm)):
+            kp_cam_mm = kps[row["cls"]] @ R.T + row["t_mm"]
+            uv = kp_cam_mm @ K.T
+            uv = uv[:, :2] / uv[:, 2:3]
+            kp2d = (uv - np.array(win[:2])) / win[2]
+            out["kp2d" + suffix] = torch.from_numpy(kp2d.astype(np.float32))
+            kp_cam[suffix] = kp_cam_mm
         if self.mask_size:
             lab = (np.asarray(self.c.inst[f]) == row["k"] + 1).astype(np.uint8) * 255
             m = crop_square(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
@@ -201,5 +214,6 @@ class PoseSet(Dataset):
                 on = (np.asarray(self.c.inst[f])[v, u] == row["k"] + 1).astype(np.float32)
             out["points"] = torch.from_numpy(pts)
             out["point_on_obj"] = torch.from_numpy(on)
-            out["kp3d"] = torch.from_numpy((kp_cam_mm / 1000.0 - c).astype(np.float32))
+            for suffix, kp_cam_mm in kp_cam.items():
+                out["kp3d" + suffix] = torch.from_numpy((kp_cam_mm / 1000.0 - c).astype(np.float32))
         return out

@@ -27,13 +27,21 @@ def _rows(x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
     return x[torch.arange(len(cls)), cls]
 
 
+def _nearer_target(kp: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Per sample, whichever of the targets a, b [B,K,D] is nearer to the prediction (a pair of
+    keypoint sets related by the object's symmetry)."""
+    da = (kp.detach() - a).norm(dim=-1).mean(-1)
+    db = (kp.detach() - b).norm(dim=-1).mean(-1)
+    return torch.where((db < da).view(-1, 1, 1), b, a)
+
+
 def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     votes, wts, seg = model.forward_votes(batch["image"])
     cls = batch["cls"]
     votes, wts = _rows(votes, cls), _rows(wts, cls)          # [B,K,M,2], [B,M]
-    target = batch["kp2d"]                                   # [B,K,2]
     on = batch["mask"].flatten(1)                            # [B,M]
     kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
+    target = _nearer_target(kp, batch["kp2d"], batch["kp2d_sym"])    # [B,K,2]
     err = (kp - target).norm(dim=-1)
     l_kp = F.smooth_l1_loss(kp * 10, target * 10, reduction="none").sum(-1).mean()
     vote_err = F.smooth_l1_loss(votes * 10, target.unsqueeze(2).expand_as(votes) * 10,
@@ -49,9 +57,9 @@ def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, 
     cls = batch["cls"]
     votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
     votes, wts, conf = votes[:, 0], wts[:, 0], conf[:, 0]                     # [B,K,N,3] [B,N]
-    target = batch["kp3d"]                                                    # [B,K,3]
     on = batch["point_on_obj"]                                                # [B,N]
     kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
+    target = _nearer_target(kp, batch["kp3d"], batch["kp3d_sym"])            # [B,K,3]
     err = (kp - target).norm(dim=-1)
     l_kp = F.smooth_l1_loss(kp * 100, target * 100, reduction="none").sum(-1).mean()
     vote_err = F.smooth_l1_loss(votes * 100, target.unsqueeze(2).expand_as(votes) * 100,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -16,6 +17,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from service import __version__
 from service.api.metrics import ServiceMetrics
 from service.api.middleware import (
+    OPEN_PATHS,
     ApiKeyMiddleware,
     BodyLimitMiddleware,
     MetricsMiddleware,
@@ -28,7 +30,7 @@ from service.api.problems import (
     validation_error_handler,
 )
 from service.api.routes import router
-from service.api.schemas import PoseRequestJSON
+from service.api.schemas import PoseRequestJSON, Problem
 from service.errors import SextantError
 from service.io.fetch import UrlFetcher
 from service.runtime import Runtime
@@ -67,11 +69,41 @@ def _new_app(lifespan: Any = None) -> FastAPI:
         for name, sub in defs.pop("$defs", {}).items():
             components.setdefault(name, sub)
         components["PoseRequestJSON"] = defs
+        components["Problem"] = Problem.model_json_schema(
+            ref_template="#/components/schemas/{model}"
+        )
+        _document_problems(schema)
         app.openapi_schema = schema
         return schema
 
     app.openapi = custom_openapi  # type: ignore[method-assign]
     return app
+
+
+def _document_problems(schema: dict[str, Any]) -> None:
+    """Every error the middleware and handlers can send, as the problem+json it is served as.
+
+    FastAPI documents its own 422 body (``HTTPValidationError``) but the handler answers with a
+    problem; and any route but the open probes may answer 401 when API keys are configured.
+    """
+    problem = {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+    for path, ops in schema.get("paths", {}).items():
+        for op in ops.values():
+            responses = op.setdefault("responses", {})
+            if "422" in responses:
+                responses["422"] = {"description": "validation failed", "content": problem}
+            if path not in OPEN_PATHS:
+                responses.setdefault(
+                    "401",
+                    {
+                        "description": "missing or wrong API key (when keys are configured)",
+                        "content": problem,
+                    },
+                )
+    components = schema.get("components", {}).get("schemas", {})
+    for unused in ("HTTPValidationError", "ValidationError"):
+        if f'schemas/{unused}"' not in json.dumps(schema):
+            components.pop(unused, None)
 
 
 def openapi_spec() -> dict[str, Any]:

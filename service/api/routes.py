@@ -25,7 +25,6 @@ from service.api.schemas import (
     PoseOut,
     PoseRequestJSON,
     PoseResponse,
-    Problem,
     SolverOut,
     TensorOut,
     Timings,
@@ -39,7 +38,10 @@ T = TypeVar("T")
 
 router = APIRouter()
 
-_PROBLEM = {"model": Problem, "content": {"application/problem+json": {}}}
+# the schema sits under the media type the problems are served with (app.py adds ``Problem``)
+_PROBLEM: dict[str, Any] = {
+    "content": {"application/problem+json": {"schema": {"$ref": "#/components/schemas/Problem"}}}
+}
 _POSE_ERRORS: dict[int | str, dict[str, Any]] = {
     s: {**_PROBLEM, "description": d}
     for s, d in {
@@ -106,6 +108,8 @@ async def _unless_disconnected(request: Request, work: Coroutine[Any, Any, T]) -
         await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
         if not task.done():
             task.cancel()
+            # the cancelled task may still end with its own error; nobody waits for it
+            task.add_done_callback(lambda t: t.cancelled() or t.exception())
             raise DeadlineExceeded("the client disconnected")
         return task.result()
     finally:

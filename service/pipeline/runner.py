@@ -124,13 +124,13 @@ class PosePipeline:
         return self.manifest.name
 
     # -- stage 1: the detector -------------------------------------------------------------
-    def _detector_job(self, rgb: np.ndarray) -> DetectorJob:
+    def detector_job(self, rgb: np.ndarray) -> DetectorJob:
         input_hw = self.detector.manifest.preprocess.input_size
         boxed, lb = letterbox_image(rgb, input_hw)
         return DetectorJob(self._det_norm.to_chw(boxed), lb, (rgb.shape[0], rgb.shape[1]))
 
     # -- stage 2: crops for the pose model ---------------------------------------------------
-    def _crops(self, q: PoseQuery, det: Detections) -> list[_Crop]:
+    def crops(self, q: PoseQuery, det: Detections) -> list[_Crop]:
         pm = self.pose_model.manifest
         pre = pm.preprocess
         size = pre.input_size[0]
@@ -179,7 +179,7 @@ class PosePipeline:
         return crops
 
     # -- stage 3: geometry --------------------------------------------------------------------
-    def _solve_all(
+    def solve_all(
         self, crops: list[_Crop], outputs: list[dict[str, np.ndarray]], q: PoseQuery
     ) -> tuple[list[PoseEstimate], float, float]:
         poses: list[PoseEstimate] = []
@@ -268,13 +268,13 @@ class PosePipeline:
         # announce this request to both stages so their batches wait for it, and only for it
         with self.detector_worker.incoming() as det_in, self.pose_worker.incoming() as pose_in:
             t_pre = time.perf_counter()
-            job = await asyncio.to_thread(self._detector_job, q.rgb)
+            job = await asyncio.to_thread(self.detector_job, q.rgb)
             pre_ms = (time.perf_counter() - t_pre) * 1000.0
             det, det_t = await self.detector_worker.submit(
                 job, deadline=q.deadline, incoming=det_in
             )
             t_crop = time.perf_counter()
-            crops = await asyncio.to_thread(self._crops, q, det)
+            crops = await asyncio.to_thread(self.crops, q, det)
             crop_ms = (time.perf_counter() - t_crop) * 1000.0
             pose_results: list[
                 tuple[dict[str, np.ndarray], ItemTiming]
@@ -282,7 +282,7 @@ class PosePipeline:
                 [c.job for c in crops], deadline=q.deadline, incoming=pose_in
             )
         outputs = [r for r, _ in pose_results]
-        poses, solve_ms, refine_ms = await asyncio.to_thread(self._solve_all, crops, outputs, q)
+        poses, solve_ms, refine_ms = await asyncio.to_thread(self.solve_all, crops, outputs, q)
         pose_timings = [t for _, t in pose_results]
         calls: dict[int, ItemTiming] = {}
         for t in pose_timings:

@@ -4,18 +4,22 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import IO
 
 import httpx
 import pytest
 
-from tests.support.stores import Scenario
+from tests.support.onnx_graphs import yolov8_detector
+from tests.support.stores import DET_INPUT, Scenario, detection_box
 
 pytestmark = pytest.mark.live
 
@@ -27,19 +31,44 @@ def free_port() -> int:
 
 
 def start_server(store: Path, port: int, **env: str) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-         "--store", str(store)],
+    """``sextant serve`` in a subprocess; its log goes to a file (an unread pipe fills up and
+    stalls the server), readable with ``read_log(proc)``."""
+    log = tempfile.TemporaryFile()  # noqa: SIM115 - lives as long as the process
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--store",
+            str(store),
+        ],
         env={**os.environ, "SEXTANT_ONNX__INTRA_OP_THREADS": "1", **env},
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        stdout=log,
+        stderr=subprocess.STDOUT,
     )
+    _LOGS[proc.pid] = log
+    return proc
+
+
+_LOGS: dict[int, IO[bytes]] = {}
+
+
+def read_log(proc: subprocess.Popen[bytes]) -> bytes:
+    log = _LOGS[proc.pid]
+    log.seek(0)
+    return log.read()
 
 
 def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if proc.poll() is not None:
-            raise AssertionError(f"server exited: {proc.stdout.read().decode()}")  # type: ignore[union-attr]
+            raise AssertionError(f"server exited: {read_log(proc).decode()}")
         try:
             if httpx.get(url + "/readyz", timeout=1.0).status_code == 200:
                 return
@@ -49,18 +78,31 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60.0)
     raise AssertionError("server did not become ready")
 
 
-def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario) -> None:
+def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: Path) -> None:
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    # batches wait 400 ms for company, so requests are surely in flight when SIGTERM comes
-    proc = start_server(scenario.store, port, SEXTANT_SHUTDOWN_GRACE_S="5",
-                        SEXTANT_BATCHING__MAX_DELAY_MS="400", SEXTANT_BATCHING__MAX_BATCH_SIZE="8")
+    # a slow detector (same answers) keeps the requests in flight when SIGTERM comes
+    store = tmp_path / "store"
+    shutil.copytree(scenario.store, store)
+    box_in, _ = detection_box()
+    yolov8_detector(
+        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=40
+    )
+    proc = start_server(
+        store,
+        port,
+        SEXTANT_SHUTDOWN_GRACE_S="10",
+        SEXTANT_BATCHING__WARMUP="false",
+    )
     try:
         wait_ready(url, proc)
         files = {"rgb": ("a.png", scenario.rgb_png, "image/png")}
         data = {"camera": json.dumps(scenario.camera)}
+        t0 = time.monotonic()
         r = httpx.post(url + "/v1/pose", files=files, data=data, timeout=10)
+        one_request_s = time.monotonic() - t0
         assert r.status_code == 200 and len(r.json()["poses"]) == 1
+        assert r.json()["timings_ms"]["detect"] > 100  # slow enough to be caught in flight
         # an in-flight request must complete although SIGTERM arrives while it runs
         results: list[int] = []
 
@@ -71,12 +113,13 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario) -> None:
         threads = [threading.Thread(target=slow_request) for _ in range(4)]
         for t in threads:
             t.start()
-        time.sleep(0.2)
+        time.sleep(min(0.1, one_request_s / 3))
         proc.send_signal(signal.SIGTERM)
         for t in threads:
             t.join(15)
         assert proc.wait(20) == 0
-        assert all(code == 200 for code in results), results
+        assert len(results) == 4 and all(code == 200 for code in results), results
+        assert b"stopped" in read_log(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -87,6 +130,5 @@ def test_bad_store_exits_non_zero(tmp_path: Path) -> None:
     (tmp_path / "models/det/1").mkdir(parents=True)
     (tmp_path / "models/det/manifest.json").write_text("{}")
     proc = start_server(tmp_path, free_port())
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0
-    assert b"manifest.json" in out
+    assert proc.wait(60) != 0
+    assert b"manifest.json" in read_log(proc)

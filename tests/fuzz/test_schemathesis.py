@@ -58,15 +58,15 @@ class FixtureApp:
 
 
 APP = FixtureApp()
-STATUSES: list[int] = []
 schema = schemathesis.openapi.from_path(SPEC)
 schema.app = APP
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(autouse=True)
 def _plug_app(scenario: Scenario) -> None:
-    if APP.target is None:
-        APP.target = create_app(make_settings(scenario.store, batching={"warmup": False}))
+    # a fresh app per test: schemathesis ends the lifespan after each test, and a stopped
+    # runtime is not restartable (its workers' executors are shut down)
+    APP.target = create_app(make_settings(scenario.store, batching={"warmup": False}))
 
 
 @schema.parametrize()
@@ -86,7 +86,11 @@ pose_schema = schema.include(path=["/v1/pose", "/v1/pose/render"], method="POST"
 
 def _with_real_images(case: Any, s: Scenario) -> bool:
     """Swap a positive case's image and camera for decodable ones; keep its fuzzed options."""
-    if case.meta is None or case.meta.generation.mode.is_negative or not isinstance(case.body, dict):
+    if (
+        case.meta is None
+        or case.meta.generation.mode.is_negative
+        or not isinstance(case.body, dict)
+    ):
         return False
     # deadlines and depth inputs have their own tests; a fuzzed 1 ms deadline is a correct 504
     body = {k: v for k, v in case.body.items() if not k.startswith("depth") and k != "timeout_ms"}
@@ -112,19 +116,4 @@ def _with_real_images(case: Any, s: Scenario) -> bool:
 def test_pose_options_with_a_real_image(case: Any, scenario: Scenario) -> None:
     # the schema-valid options reach the detector, the pose model and the solvers
     if _with_real_images(case, scenario):
-        import time; kw = case.as_transport_kwargs(); print({k: (v if k != "json" and k!="data" else type(v)) for k, v in kw.items()}, flush=True); t0=time.monotonic(); open("/tmp/fuzz_status.txt","a").write(f"START {case.media_type} {dict((k,v) for k,v in case.body.items() if k not in ('rgb','rgb_base64','camera'))}\n")
-        r = case.call_and_validate(checks=CHECKS[:-1])
-        STATUSES.append(r.status_code)
-        open("/tmp/fuzz_status.txt","a").write(f"{case.media_type} {r.status_code} {time.monotonic()-t0:.2f} {dict((k,v) for k,v in case.body.items() if k not in ('rgb','rgb_base64','camera'))} {r.text[:150]}\n")
-
-
-def test_tmpprobe(scenario: Scenario) -> None:
-    import time
-    from schemathesis.python import asgi
-    s = scenario
-    body = {"rgb_base64": base64.b64encode(s.rgb_png).decode(), "camera": s.camera}
-    with asgi.get_client(APP) as c:
-        for i in range(3):
-            t0 = time.monotonic()
-            r = c.post("/v1/pose", json=body, timeout=30)
-            print(i, r.status_code, round(time.monotonic() - t0, 2), flush=True)
+        case.call_and_validate(checks=CHECKS[:-1])

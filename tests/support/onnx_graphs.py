@@ -49,15 +49,20 @@ def constant_model(
     *,
     extra_nodes: list[onnx.NodeProto] | None = None,
     extra_outputs: dict[str, list[int | str]] | None = None,
+    hide: tuple[str, ...] = (),
 ) -> Path:
-    """A graph with float32 ``inputs`` (batch axis 'B') and constant per-item ``outputs``."""
+    """A graph with float32 ``inputs`` (batch axis 'B') and constant per-item ``outputs``.
+
+    Names in ``hide`` are computed like outputs but kept internal (inputs to ``extra_nodes``).
+    """
     first = next(iter(inputs))
     nodes: list[onnx.NodeProto] = []
     outs = []
     for i, (name, value) in enumerate(outputs.items()):
         nodes += _broadcast_nodes(first, name, value, f"o{i}")
         dtype = TensorProto.INT64 if value.dtype == np.int64 else TensorProto.FLOAT
-        outs.append(_vi(name, dtype, ["B", *value.shape]))
+        if name not in hide:
+            outs.append(_vi(name, dtype, ["B", *value.shape]))
     nodes += extra_nodes or []
     for name, shape in (extra_outputs or {}).items():
         outs.append(_vi(name, TensorProto.FLOAT, shape))
@@ -73,10 +78,21 @@ def constant_model(
 
 
 def yolov8_detector(
-    path: Path, input_hw: tuple[int, int], boxes_in_xyxy: np.ndarray, class_idx: list[int],
-    num_classes: int, *, score: float = 0.9, anchors: int = 16,
+    path: Path,
+    input_hw: tuple[int, int],
+    boxes_in_xyxy: np.ndarray,
+    class_idx: list[int],
+    num_classes: int,
+    *,
+    score: float = 0.9,
+    anchors: int = 16,
+    busy_matmuls: int = 0,
 ) -> Path:
-    """Raw head [B, 4+C, A]: one confident anchor per given box, the rest empty."""
+    """Raw head [B, 4+C, A]: one confident anchor per given box, the rest empty.
+
+    ``busy_matmuls`` > 0 adds that many input-dependent matrix products whose result is
+    multiplied by zero into the output: a slow model with the same answer.
+    """
     head = np.zeros((4 + num_classes, anchors), np.float32)
     head[2:4] = 1.0  # tiny but valid boxes for the empty anchors
     for a, (box, c) in enumerate(zip(boxes_in_xyxy, class_idx, strict=True)):
@@ -84,11 +100,41 @@ def yolov8_detector(
         head[:4, a] = [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
         head[4 + c, a] = score
     h, w = input_hw
-    return constant_model(path, {"images": ["B", 3, h, w]}, {"output0": head})
+    if busy_matmuls == 0:
+        return constant_model(path, {"images": ["B", 3, h, w]}, {"output0": head})
+    rng = np.random.default_rng(0)
+    nodes = [
+        _const("busy_shape", np.array([-1, w], np.int64)),
+        helper.make_node("Reshape", ["images", "busy_shape"], ["busy_0"]),
+    ]
+    for i in range(busy_matmuls):
+        weight = (rng.standard_normal((w, w)) / np.sqrt(w)).astype(np.float32)
+        nodes += [
+            _const(f"busy_w{i}", weight),
+            helper.make_node("MatMul", [f"busy_{i}", f"busy_w{i}"], [f"busy_{i + 1}"]),
+        ]
+    nodes += [
+        helper.make_node("ReduceSum", [f"busy_{busy_matmuls}"], ["busy_sum"], keepdims=0),
+        _const("busy_zero", np.zeros((), np.float32)),
+        helper.make_node("Mul", ["busy_sum", "busy_zero"], ["busy_nil"]),
+        helper.make_node("Add", ["head_plain", "busy_nil"], ["output0"]),
+    ]
+    return constant_model(
+        path,
+        {"images": ["B", 3, h, w]},
+        {"head_plain": head},
+        extra_nodes=nodes,
+        extra_outputs={"output0": ["B", 4 + num_classes, anchors]},
+        hide=("head_plain",),
+    )
 
 
 def densepose_model(
-    path: Path, size: int, num_points: int, quat_xyzw: np.ndarray, t_minus_c_m: np.ndarray,
+    path: Path,
+    size: int,
+    num_points: int,
+    quat_xyzw: np.ndarray,
+    t_minus_c_m: np.ndarray,
     confidence: np.ndarray,
 ) -> Path:
     """Per-point outputs; ``translation = (t - c) - points`` is computed from the input."""
@@ -102,15 +148,22 @@ def densepose_model(
         helper.make_node("Sub", ["tc", "points_c"], ["translation"]),
     ]
     return constant_model(
-        path, {"image": ["B", 3, size, size], "points": ["B", n, 3]},
+        path,
+        {"image": ["B", 3, size, size], "points": ["B", n, 3]},
         {"rotation": rot, "confidence": conf},
-        extra_nodes=extra, extra_outputs={"translation": ["B", 1, n, 3]},
+        extra_nodes=extra,
+        extra_outputs={"translation": ["B", 1, n, 3]},
     )
 
 
 def end2end_detector(
-    path: Path, input_hw: tuple[int, int], boxes_in_xyxy: np.ndarray, class_idx: list[int],
-    *, score: float = 0.9, slots: int = 8,
+    path: Path,
+    input_hw: tuple[int, int],
+    boxes_in_xyxy: np.ndarray,
+    class_idx: list[int],
+    *,
+    score: float = 0.9,
+    slots: int = 8,
 ) -> Path:
     """End-to-end outputs padded to ``slots`` rows: boxes [B,M,4], scores [B,M], labels [B,M]."""
     boxes = np.zeros((slots, 4), np.float32)

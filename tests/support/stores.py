@@ -23,8 +23,14 @@ CROP = 64
 NUM_POINTS = 128
 PADDING = 1.2
 OBJECT_ID = 7
-BOX_MM = {"min_x": -40.0, "min_y": -30.0, "min_z": -20.0, "size_x": 80.0, "size_y": 60.0,
-          "size_z": 40.0}
+BOX_MM = {
+    "min_x": -40.0,
+    "min_y": -30.0,
+    "min_z": -20.0,
+    "size_x": 80.0,
+    "size_y": 60.0,
+    "size_z": 40.0,
+}
 DIAMETER_MM = float(np.linalg.norm([80.0, 60.0, 40.0]))
 R_TRUE = cv2.Rodrigues(np.array([0.3, -0.5, 0.2]))[0]
 T_TRUE_MM = np.array([30.0, -20.0, 600.0])
@@ -56,8 +62,14 @@ def detection_box() -> tuple[np.ndarray, np.ndarray]:
     corners = project_points(box_keypoints_mm(BOX_MM)[:8], R_TRUE, T_TRUE_MM, K)
     box_img = np.array([*corners.min(axis=0) - 4, *corners.max(axis=0) + 4])
     lb = letterbox_params((H, W), DET_INPUT)
-    box_in = np.array([box_img[0] * lb.scale + lb.pad_x, box_img[1] * lb.scale + lb.pad_y,
-                       box_img[2] * lb.scale + lb.pad_x, box_img[3] * lb.scale + lb.pad_y])
+    box_in = np.array(
+        [
+            box_img[0] * lb.scale + lb.pad_x,
+            box_img[1] * lb.scale + lb.pad_y,
+            box_img[2] * lb.scale + lb.pad_x,
+            box_img[3] * lb.scale + lb.pad_y,
+        ]
+    )
     return box_in, lb.to_image_xyxy(box_in[None])[0]
 
 
@@ -66,8 +78,12 @@ def _manifest(name: str, role: str, kind: str, inputs: dict, outputs: dict, **pr
         return [{"name": n, "shape": s, "dtype": dt} for n, (s, dt) in d.items()]
 
     return {
-        "name": name, "role": role, "kind": kind, "inputs": spec(inputs),
-        "outputs": spec(outputs), "classes": [OBJECT_ID],
+        "name": name,
+        "role": role,
+        "kind": kind,
+        "inputs": spec(inputs),
+        "outputs": spec(outputs),
+        "classes": [OBJECT_ID],
         "preprocess": {"input_size": pre.pop("input_size"), "crop_padding": PADDING, **pre},
         "batching": {"max_batch_size": 4, "max_delay_ms": 2.0, "queue_size": 64},
     }
@@ -86,8 +102,10 @@ def _pose_outputs(kind: str, box_img: np.ndarray, depth_mm: np.ndarray) -> dict[
     s = CROP
     if kind == "keypoints2d":
         uv = project_points(kps_mm, R_TRUE, T_TRUE_MM, K)
-        return {"keypoints": window.to_crop_norm(uv)[None].astype(np.float32),
-                "confidence": np.full((1, k), 0.9, np.float32)}
+        return {
+            "keypoints": window.to_crop_norm(uv)[None].astype(np.float32),
+            "confidence": np.full((1, k), 0.9, np.float32),
+        }
     if kind == "vectorfield":
         kp_map = window.to_crop_norm(project_points(kps_mm, R_TRUE, T_TRUE_MM, K)) * s
         jj, ii = np.meshgrid(np.arange(s), np.arange(s))
@@ -103,15 +121,18 @@ def _pose_outputs(kind: str, box_img: np.ndarray, depth_mm: np.ndarray) -> dict[
     c = sample_points(pts_m, NUM_POINTS, seed=0).astype(np.float64).mean(axis=0)
     if kind == "keypoints3d":
         kp_cam_m = (kps_mm @ R_TRUE.T + T_TRUE_MM) / 1000.0
-        return {"keypoints": (kp_cam_m - c)[None].astype(np.float32),
-                "confidence": np.full((1, k), 0.8, np.float32)}
+        return {
+            "keypoints": (kp_cam_m - c)[None].astype(np.float32),
+            "confidence": np.full((1, k), 0.8, np.float32),
+        }
     if kind == "nocs":
         jj, ii = np.meshgrid(np.arange(s), np.arange(s))
         u = window.x0 + jj * window.side / s
         v = window.y0 + ii * window.side / s
         z = float(T_TRUE_MM[2])
-        p_cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1],
-                          np.full_like(u, z)], axis=-1)
+        p_cam = np.stack(
+            [(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], np.full_like(u, z)], axis=-1
+        )
         p_obj = (p_cam - T_TRUE_MM) @ R_TRUE  # R^T (p - t), row-wise
         nocs = (p_obj / DIAMETER_MM + 0.5).transpose(2, 0, 1).astype(np.float32)
         centre = np.array([s / 2, s / 2])
@@ -124,8 +145,11 @@ _OUT_SPECS = {
     "keypoints2d": {"keypoints": [-1, 1, 9, 2], "confidence": [-1, 1, 9]},
     "vectorfield": {"mask": [-1, 1, CROP, CROP], "vectors": [-1, 1, 18, CROP, CROP]},
     "keypoints3d": {"keypoints": [-1, 1, 9, 3], "confidence": [-1, 1, 9]},
-    "densepose": {"rotation": [-1, 1, NUM_POINTS, 4], "translation": [-1, 1, NUM_POINTS, 3],
-                  "confidence": [-1, 1, NUM_POINTS]},
+    "densepose": {
+        "rotation": [-1, 1, NUM_POINTS, 4],
+        "translation": [-1, 1, NUM_POINTS, 3],
+        "confidence": [-1, 1, NUM_POINTS],
+    },
     "nocs": {"nocs": [-1, 1, 3, CROP, CROP], "mask": [-1, 1, CROP, CROP]},
 }
 
@@ -135,9 +159,18 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
     rgb_png, depth_png, depth_mm = scene_images()
     box_in, box_img = detection_box()
     yolov8_detector(root / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1)
-    _write(root, "models/det/manifest.json", _manifest(
-        "det", "detector", "yolov8", {"images": ([-1, 3, *DET_INPUT], "float32")},
-        {"output0": ([-1, 5, 16], "float32")}, input_size=list(DET_INPUT)))
+    _write(
+        root,
+        "models/det/manifest.json",
+        _manifest(
+            "det",
+            "detector",
+            "yolov8",
+            {"images": ([-1, 3, *DET_INPUT], "float32")},
+            {"output0": ([-1, 5, 16], "float32")},
+            input_size=list(DET_INPUT),
+        ),
+    )
     for kind in kinds:
         name = f"pose-{kind}"
         inputs = {"image": ([-1, 3, CROP, CROP], "float32")}
@@ -151,26 +184,61 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
             c = sample_points(pts_m, NUM_POINTS, seed=0).astype(np.float64).mean(axis=0)
             conf = np.linspace(0.1, 0.6, NUM_POINTS)
             conf[17] = 0.95
-            densepose_model(path, CROP, NUM_POINTS, quat_xyzw_from_matrix(R_TRUE)[None],
-                            T_TRUE_MM / 1000.0 - c, conf)
+            densepose_model(
+                path,
+                CROP,
+                NUM_POINTS,
+                quat_xyzw_from_matrix(R_TRUE)[None],
+                T_TRUE_MM / 1000.0 - c,
+                conf,
+            )
         else:
             outs = _pose_outputs(kind, box_img, depth_mm)
             constant_model(path, {n: ["B", *s[0][1:]] for n, s in inputs.items()}, outs)
-        _write(root, f"models/{name}/manifest.json", _manifest(
-            name, "pose", kind, inputs,
-            {n: (s, "float32") for n, s in _OUT_SPECS[kind].items()},
-            input_size=[CROP, CROP], **extra))
-        _write(root, f"pipelines/test-{kind}.json", {
-            "name": f"test-{kind}", "default": kind == kinds[0], "detector": "det",
-            "pose_model": name, "object_set": "test",
-            "description": f"fixture pipeline of kind {kind}",
-        })
+        _write(
+            root,
+            f"models/{name}/manifest.json",
+            _manifest(
+                name,
+                "pose",
+                kind,
+                inputs,
+                {n: (s, "float32") for n, s in _OUT_SPECS[kind].items()},
+                input_size=[CROP, CROP],
+                **extra,
+            ),
+        )
+        _write(
+            root,
+            f"pipelines/test-{kind}.json",
+            {
+                "name": f"test-{kind}",
+                "default": kind == kinds[0],
+                "detector": "det",
+                "pose_model": name,
+                "object_set": "test",
+                "description": f"fixture pipeline of kind {kind}",
+            },
+        )
     rng = np.random.default_rng(1)
     pts = (rng.uniform(-0.5, 0.5, (500, 3)) * [80.0, 60.0, 40.0]).astype(np.float32)
     (root / "objects/test/points").mkdir(parents=True, exist_ok=True)
     np.save(root / "objects/test/points/obj_000007.npy", pts)
-    _write(root, "objects/test/objects.json", {"name": "test", "objects": [{
-        "id": OBJECT_ID, "name": "widget", "diameter_mm": DIAMETER_MM, "box_mm": BOX_MM,
-        "keypoints_mm": box_keypoints_mm(BOX_MM).tolist(), "points": "points/obj_000007.npy",
-    }]})
+    _write(
+        root,
+        "objects/test/objects.json",
+        {
+            "name": "test",
+            "objects": [
+                {
+                    "id": OBJECT_ID,
+                    "name": "widget",
+                    "diameter_mm": DIAMETER_MM,
+                    "box_mm": BOX_MM,
+                    "keypoints_mm": box_keypoints_mm(BOX_MM).tolist(),
+                    "points": "points/obj_000007.npy",
+                }
+            ],
+        },
+    )
     return Scenario(root, rgb_png, depth_png, dict(CAMERA), R_TRUE, T_TRUE_MM, box_img)

@@ -1,0 +1,59 @@
+"""The object set and pipelines written by training/build_store.py follow the contract."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from training.build_store import write_object_set, write_pipelines
+from training.lmo import OBJ_IDS, box_keypoints_mm, models_info
+
+
+def test_box_keypoints_order_x_slowest_then_centre() -> None:
+    info = models_info()[1]
+    kp = box_keypoints_mm(info)
+    assert kp.shape == (9, 3)
+    lo = np.array([info["min_x"], info["min_y"], info["min_z"]])
+    hi = lo + np.array([info["size_x"], info["size_y"], info["size_z"]])
+    assert np.allclose(kp[0], lo) and np.allclose(kp[7], hi)
+    assert np.allclose(kp[1], [lo[0], lo[1], hi[2]])  # z fastest
+    assert np.allclose(kp[4], [hi[0], lo[1], lo[2]])  # x slowest
+    assert np.allclose(kp[8], (lo + hi) / 2)
+
+
+def test_object_set_is_well_formed(tmp_path) -> None:
+    path = write_object_set(tmp_path)
+    data = json.loads(path.read_text())
+    assert data["name"] == "lmo"
+    assert [o["id"] for o in data["objects"]] == list(OBJ_IDS)
+    names = [o["name"] for o in data["objects"]]
+    assert names == ["ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"]
+    for o in data["objects"]:
+        pts = np.load(path.parent / o["points"])
+        assert pts.dtype == np.float32 and pts.shape[1] == 3 and 1000 <= len(pts) <= 2000
+        assert len(o["keypoints_mm"]) == 9
+        # the surface sample lies inside the box (mm, object frame)
+        b = o["box_mm"]
+        lo = np.array([b["min_x"], b["min_y"], b["min_z"]])
+        hi = lo + np.array([b["size_x"], b["size_y"], b["size_z"]])
+        assert np.all(pts >= lo - 1.0) and np.all(pts <= hi + 1.0)
+    syms = {o["name"]: len(o["symmetries_discrete"]) for o in data["objects"]}
+    assert syms["eggbox"] >= 1 and syms["glue"] >= 1 and syms["ape"] == 0
+
+
+def test_service_loads_the_object_set(tmp_path) -> None:
+    objects = pytest.importorskip("service.store.objects")
+    write_object_set(tmp_path)
+    loaded = objects.load_object_set(tmp_path / "objects" / "lmo")
+    assert sorted(loaded.objects) == list(OBJ_IDS)
+    assert loaded.objects[1].pts_obj_mm is not None
+
+
+def test_exactly_one_default_pipeline(tmp_path) -> None:
+    write_pipelines(tmp_path)
+    pipes = [json.loads(p.read_text()) for p in (tmp_path / "pipelines").glob("*.json")]
+    assert sorted(p["name"] for p in pipes) == ["lmo-rgb", "lmo-rgbd"]
+    assert [p["name"] for p in pipes if p["default"]] == ["lmo-rgb"]
+    assert {p["pose_model"] for p in pipes} == {"lmo-kp2d", "lmo-kp3d"}
