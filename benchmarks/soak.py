@@ -122,15 +122,20 @@ class Load:
 
     def __init__(self, client: httpx.AsyncClient, rgb: bytes, camera: dict[str, Any]) -> None:
         self.client = client
-        self.files = {"rgb": ("rgb", rgb, "image/jpeg" if rgb[:2] == b"\xff\xd8" else "image/png")}
-        self.data = {"camera": json.dumps(camera)}
+        ctype = "image/jpeg" if rgb[:2] == b"\xff\xd8" else "image/png"
+        # encoded once: the client's CPU goes to sending, not to building multipart bodies
+        req = httpx.Request("POST", "http://soak/v1/pose", files={"rgb": ("rgb", rgb, ctype)},
+                            data={"camera": json.dumps(camera)})
+        self.body = req.read()
+        self.headers = {"content-type": req.headers["content-type"]}
         self.samples: list[tuple[float, float, bool]] = []
         self.statuses: dict[str, int] = {}
+        self.max_send_lag_s = 0.0
 
     async def one(self, t0: float) -> None:
         sent = time.monotonic()
         try:
-            r = await self.client.post("/v1/pose", files=self.files, data=self.data)
+            r = await self.client.post("/v1/pose", content=self.body, headers=self.headers)
             ok, key = r.status_code == 200, str(r.status_code)
         except httpx.HTTPError as exc:
             ok, key = False, type(exc).__name__
@@ -165,10 +170,12 @@ async def open_loop(
 
     sampler = asyncio.create_task(sample_rss())
     i = 0
-    while (due := i / rate) < seconds:
+    while (due := i / rate) < seconds and time.monotonic() - t0 < seconds:
         delay = t0 + due - time.monotonic()
         if delay > 0:
             await asyncio.sleep(delay)
+        else:  # the client itself is behind its schedule: worth knowing when reading p99
+            load.max_send_lag_s = max(load.max_send_lag_s, -delay)
         task = asyncio.create_task(load.one(t0))
         tasks.add(task)
         task.add_done_callback(tasks.discard)
@@ -265,7 +272,7 @@ def report(
         f"p99 drift < {TARGET_P99_DRIFT:.0%}": drift < TARGET_P99_DRIFT,
     }
     print(f"requests {len(load.samples)} at {achieved:.1f} req/s; errors {errors} "
-          f"{load.statuses}")
+          f"{load.statuses}; the client sent at most {load.max_send_lag_s * 1000:.0f} ms late")
     print(f"p99 first window {first.p(99):.1f} ms -> last {last.p(99):.1f} ms: drift "
           f"{drift:+.1%}")
     print(f"RSS {rss_start:.1f} MB -> {rss_end:.1f} MB: growth {growth:+.1%}")
@@ -278,7 +285,8 @@ def report(
         "p99_last_ms": round(last.p(99), 2), "p99_drift": round(drift, 4),
         "p50_all_ms": round(float(np.percentile([s[1] for s in load.samples], 50)), 2),
         "rss_start_mb": round(rss_start, 1), "rss_end_mb": round(rss_end, 1),
-        "rss_growth": round(growth, 4), "passed": all(checks.values()),
+        "rss_growth": round(growth, 4), "max_send_lag_ms": round(load.max_send_lag_s * 1000, 1),
+        "passed": all(checks.values()),
     }))
     return 0 if all(checks.values()) else 1
 
@@ -302,6 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         args.warmup = args.window
     if not 0 < args.load <= 1:
         ap.error("--load must be in (0, 1]")
+    # SIGTERM as Ctrl-C, so the server this started is stopped on the way out
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     return asyncio.run(soak(args))
 
 

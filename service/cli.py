@@ -35,16 +35,15 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"sextant: cannot start: {exc.detail}", file=sys.stderr)
         return 2
     rt = app.state.runtime
+    url = f"http://{settings.host}:{settings.port}"
     log.info(
-        "serving %d pipeline(s) from %s on http://%s:%d (default %s); try: curl -F rgb=@IMAGE "
-        '-F camera=\'{"fx":..,"fy":..,"cx":..,"cy":..}\' http://%s:%d/v1/pose',
+        "serving %d pipeline(s) from %s on %s (default %s); send a frame with: "
+        'curl -F rgb=@examples/scene.jpg -F camera="$(cat examples/camera.json)" %s/v1/pose',
         len(rt.pipelines),
         settings.store,
-        settings.host,
-        settings.port,
+        url,
         rt.store.default_pipeline,
-        settings.host,
-        settings.port,
+        url,
     )
     config = uvicorn.Config(
         app,

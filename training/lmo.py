@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -10,7 +11,17 @@ import numpy as np
 
 from training.ply import Mesh, read_ply
 
-LMO_DIR = Path("/work/shared/data/lmo")
+
+
+def _lmo_dir() -> Path:
+    """$SEXTANT_LMO_DIR, else shared/data/lmo beside the repository, else /work/shared/data/lmo."""
+    if os.environ.get("SEXTANT_LMO_DIR"):
+        return Path(os.environ["SEXTANT_LMO_DIR"])
+    beside = Path(__file__).resolve().parents[2] / "shared" / "data" / "lmo"
+    return beside if beside.exists() else Path("/work/shared/data/lmo")
+
+
+LMO_DIR = _lmo_dir()
 OBJ_IDS: tuple[int, ...] = (1, 5, 6, 8, 9, 10, 11, 12)
 OBJ_NAMES: dict[int, str] = {
     1: "ape", 5: "can", 6: "cat", 8: "driller", 9: "duck", 10: "eggbox", 11: "glue",

@@ -46,14 +46,17 @@ ARCH = {
 PIPE = {"lmo-detector": "lmo-rgb and lmo-rgbd", "lmo-kp2d": "lmo-rgb (default; PnP)",
         "lmo-kp3d": "lmo-rgbd (Kabsch)"}
 
-TRAIN_CMD = {
-    "lmo-detector": "python -m training.train_detector --data training/data/lmo_syn "
-                    "--epochs {epochs} --resume",
-    "lmo-kp2d": "python -m training.train_pose --kind kp2d --data training/data/lmo_syn "
-                "--epochs {epochs} --resume",
-    "lmo-kp3d": "python -m training.train_pose --kind kp3d --data training/data/lmo_syn "
-                "--epochs {epochs} --resume",
-}
+R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}
+MODULE = {"lmo-detector": "training.train_detector", "lmo-kp2d": "training.train_pose --kind kp2d",
+          "lmo-kp3d": "training.train_pose --kind kp3d"}
+
+
+def train_commands(name: str) -> str:
+    """The two training rounds of a model, as training/make_models.sh runs them."""
+    m = MODULE[name]
+    return (f"round 1 `python -m {m} --split train --epochs {R1_EPOCHS[name]} --threads 1 "
+            f"--resume`, round 2 `python -m {m} --split train --split train_dense --epochs 1000 "
+            "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`")
 
 
 def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
@@ -82,12 +85,13 @@ def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
         "cores (torch 2.13 CPU), AdamW, cosine learning rate.",
         "- Final epoch losses: " + ", ".join(f"{k} {v:.4f}"
                                              for k, v in rec.get("final_losses", {}).items()),
-        "- Reproduce: `bash training/make_models.sh` (all models), or this model alone: `"
-        + TRAIN_CMD[name].format(epochs=rec["epochs"]) + "` then `python -m training.export "
-        f"--only {name}` and `python -m training.build_store`.", "",
+        "- Reproduce: `bash training/make_models.sh` (all models; it generates the splits), or "
+        f"this model alone: {train_commands(name)}, then `python -m training.export --only "
+        f"{name}` and `python -m training.build_store`.", "",
         "## Cost (onnxruntime, CPU)", "",
-        f"Median latency of one `run` on this machine (2 shared cores, "
-        f"intra_op_num_threads={rec['ort_threads']}):", "",
+        f"Median latency of one `run` on this machine (2 CPU cores shared with other work, "
+        f"intra_op_num_threads={rec['ort_threads']}; random inputs, after one warm-up run):",
+        "",
         "| batch 1 | batch 8 | batch 32 |", "|---|---|---|",
         f"| {ms['1']:.1f} ms | {ms['8']:.1f} ms | {ms['32']:.1f} ms |", "",
         "## Accuracy", "",
@@ -112,7 +116,9 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Write the bundled models' MODEL_CARD.md")
     ap.add_argument("--store", default="model_store")
     ap.add_argument("--eval", default=str(CKPT_DIR / "eval.json"))
-    ap.add_argument("--data-note", default="domain-randomised table-top scenes")
+    ap.add_argument("--data-note", default=(
+        "round 1: split `train`, 3000 frames, `--clutter sparse`, seed 0; round 2: `train` + "
+        "`train_dense`, 700 frames, `--clutter dense`, seed 2; in all"))
     a = ap.parse_args(argv)
     ev = json.loads(Path(a.eval).read_text()) if Path(a.eval).exists() else None
     for name in ARCH:

@@ -81,7 +81,7 @@ def detector_loss(model: Detector, batch: tuple) -> tuple[torch.Tensor, dict[str
         total_box = total_box + (l1 * wt_t).sum() / max(float(wt.sum()), 1.0)
     cls_loss = total_cls / max(n_pos, 1.0)
     loss = cls_loss + total_box
-    return loss, {"cls": float(cls_loss), "box": float(total_box)}
+    return loss, {"cls": cls_loss.item(), "box": total_box.item()}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -96,6 +96,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-minutes", type=float, default=1e9)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--anneal-minutes", type=float, default=None,
+                    help="cosine learning rate over this much wall time instead of the epochs")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -115,7 +117,8 @@ def main(argv: list[str] | None = None) -> None:
                           collate_fn=collate_detector, generator=g)
 
     train("lmo-detector", model, loader, detector_loss, a.epochs, a.lr, a.max_minutes,
-          a.resume, steps, extra={"width": a.width, "input_hw": INPUT_HW,
+          a.resume, steps, anneal_minutes=a.anneal_minutes,
+          extra={"width": a.width, "input_hw": INPUT_HW,
                                   "frames": len(ds), "data": a.data, "splits": splits,
                                   "seed": a.seed,
                                   "batch": a.batch})

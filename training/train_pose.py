@@ -49,8 +49,8 @@ def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, 
     l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
     l_seg = F.binary_cross_entropy_with_logits(seg, on)
     loss = l_kp + 0.5 * l_vote + l_seg
-    return loss, {"kp": float(l_kp), "vote": float(l_vote), "seg": float(l_seg),
-                  "err": float(err.mean())}
+    return loss, {"kp": l_kp.item(), "vote": l_vote.item(), "seg": l_seg.item(),
+                  "err": err.mean().item()}
 
 
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
@@ -68,8 +68,8 @@ def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, 
     l_seg = F.binary_cross_entropy_with_logits(seg, on)
     l_conf = F.binary_cross_entropy(conf, torch.exp(-err.detach() / 0.01))
     loss = l_kp + 0.5 * l_vote + l_seg + 0.1 * l_conf
-    return loss, {"kp": float(l_kp), "vote": float(l_vote), "seg": float(l_seg),
-                  "err_mm": float(err.mean() * 1000)}
+    return loss, {"kp": l_kp.item(), "vote": l_vote.item(), "seg": l_seg.item(),
+                  "err_mm": err.mean().item() * 1000}
 
 
 def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-minutes", type=float, default=1e9)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--anneal-minutes", type=float, default=None,
+                    help="cosine learning rate over this much wall time instead of the epochs")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -113,7 +115,8 @@ def main(argv: list[str] | None = None) -> None:
         return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True, generator=g)
 
     train(cfg["name"], model, loader, loss_fn, a.epochs, a.lr, a.max_minutes, a.resume,
-          len(ds) // a.batch, extra={**cfg, "frames": sum(len(p.c.rgb) for p in parts),
+          len(ds) // a.batch, anneal_minutes=a.anneal_minutes,
+          extra={**cfg, "frames": sum(len(p.c.rgb) for p in parts),
                                      "crops": len(ds), "data": a.data, "splits": splits,
                                      "seed": a.seed, "batch": a.batch})
 

@@ -28,9 +28,13 @@ def load_checkpoint(path: Path, model: nn.Module,
 def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterable],
           loss_fn: Callable[[nn.Module, object], tuple[torch.Tensor, dict[str, float]]],
           epochs: int, lr: float, max_minutes: float, resume: bool,
-          steps_per_epoch: int, extra: dict | None = None) -> dict:
+          steps_per_epoch: int, extra: dict | None = None,
+          anneal_minutes: float | None = None) -> dict:
     """Train until ``epochs`` are done or ``max_minutes`` pass; save ``CKPT_DIR/name.pt``.
 
+    The learning rate follows a cosine from ``lr`` over all ``epochs``, or, with
+    ``anneal_minutes``, over that much wall time of this run (a resumed run that must finish
+    inside a time budget still ends at a low rate).
     Returns the bookkeeping dict (epoch, step, wall_s, history, done).
     """
     CKPT_DIR.mkdir(parents=True, exist_ok=True)
@@ -51,14 +55,19 @@ def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterabl
                     "extra": extra or {}}, path)
 
     stop = False
+    run_step = 0
     while state["epoch"] < epochs and not stop:
         model.train()
         sums: dict[str, float] = {}
         n = 0
         t_ep = time.time()
         for batch in loader_for_epoch(state["epoch"]):
-            frac = min(state["step"] / total_steps, 1.0)
-            warm = min(1.0, (state["step"] + 1) / 200)
+            if anneal_minutes:
+                frac = min((time.time() - t_start) / 60 / anneal_minutes, 1.0)
+            else:
+                frac = min(state["step"] / total_steps, 1.0)
+            warm = min(1.0, (run_step + 1) / 200)
+            run_step += 1
             for g in opt.param_groups:
                 g["lr"] = lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
             loss, parts = loss_fn(model, batch)

@@ -59,6 +59,9 @@ class ServiceMetrics:
             buckets=LATENCY_BUCKETS,
             registry=r,
         )
+        self.in_flight = Gauge(
+            "sextant_requests_in_flight", "HTTP requests being served now", registry=r
+        )
         self.poses = Counter(
             "sextant_poses", "poses returned, by pipeline", ["pipeline"], registry=r
         )

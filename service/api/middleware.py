@@ -54,9 +54,11 @@ class MetricsMiddleware:
                 status = int(message["status"])
             await send(message)
 
+        self.metrics.in_flight.inc()
         try:
             await self.app(scope, receive, send_observed)
         finally:
+            self.metrics.in_flight.dec()
             route = getattr(scope.get("route"), "path", None) or "unmatched"
             seconds = time.monotonic() - started
             self.metrics.requests.labels(route, str(status)).inc()

@@ -7,6 +7,7 @@ import time
 from collections.abc import Coroutine
 from typing import Any, TypeVar
 
+import numpy as np
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 
@@ -195,10 +196,10 @@ async def estimate_pose(request: Request) -> PoseResponse:
                 confidence=round(p.confidence, 6),
                 detection_score=round(p.detection_score, 6),
                 bbox_xyxy=[round(v, 2) for v in p.bbox_xyxy],
-                rotation=p.R_cam_from_obj.tolist(),
-                translation_m=p.t_cam_from_obj_m.tolist(),
-                quaternion_xyzw=p.quaternion_xyzw.tolist(),
-                cuboid_px=p.cuboid_px.tolist(),
+                rotation=np.round(p.R_cam_from_obj, 7).tolist(),
+                translation_m=np.round(p.t_cam_from_obj_m, 7).tolist(),
+                quaternion_xyzw=np.round(p.quaternion_xyzw, 7).tolist(),
+                cuboid_px=np.round(p.cuboid_px, 2).tolist(),
                 size_m=list(p.size_m) if p.size_m is not None else None,
                 solver=SolverOut(
                     method=p.solver.method,

@@ -17,7 +17,7 @@ from service.api.app import create_app
 from service.errors import ManifestError, StoreError
 from service.store.loader import onnx_session_factory
 from tests.api.test_errors import assert_problem, form
-from tests.api.test_live import free_port, start_server
+from tests.api.test_live import free_port, read_log, start_server
 from tests.conftest import make_settings, running_client
 from tests.support.stores import Scenario
 
@@ -175,8 +175,8 @@ def test_a_broken_model_fails_start_up_clearly(
 def test_a_corrupt_model_exits_non_zero(scenario: Scenario, tmp_path: Path) -> None:
     store = _broken_store(scenario, tmp_path, "corrupt")
     proc = start_server(store, free_port())
-    out, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0
+    assert proc.wait(60) != 0
+    out = read_log(proc)
     assert b"model.onnx" in out and b"cannot load the model" in out
 
 

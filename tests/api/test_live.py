@@ -78,6 +78,17 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60.0)
     raise AssertionError("server did not become ready")
 
 
+def wait_in_flight(url: str, at_least: int, timeout_s: float = 20.0) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        text = httpx.get(url + "/metrics", timeout=2.0).text
+        line = next(ln for ln in text.splitlines() if ln.startswith("sextant_requests_in_flight"))
+        if float(line.split()[-1]) >= at_least:
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"never {at_least} requests in flight")
+
+
 def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: Path) -> None:
     port = free_port()
     url = f"http://127.0.0.1:{port}"
@@ -86,7 +97,7 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
     shutil.copytree(scenario.store, store)
     box_in, _ = detection_box()
     yolov8_detector(
-        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=40
+        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=80
     )
     proc = start_server(
         store,
@@ -98,11 +109,8 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
         wait_ready(url, proc)
         files = {"rgb": ("a.png", scenario.rgb_png, "image/png")}
         data = {"camera": json.dumps(scenario.camera)}
-        t0 = time.monotonic()
         r = httpx.post(url + "/v1/pose", files=files, data=data, timeout=10)
-        one_request_s = time.monotonic() - t0
         assert r.status_code == 200 and len(r.json()["poses"]) == 1
-        assert r.json()["timings_ms"]["detect"] > 100  # slow enough to be caught in flight
         # an in-flight request must complete although SIGTERM arrives while it runs
         results: list[int] = []
 
@@ -113,7 +121,7 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
         threads = [threading.Thread(target=slow_request) for _ in range(4)]
         for t in threads:
             t.start()
-        time.sleep(min(0.1, one_request_s / 3))
+        wait_in_flight(url, at_least=4 + 1)  # the four, and the /metrics request itself
         proc.send_signal(signal.SIGTERM)
         for t in threads:
             t.join(15)

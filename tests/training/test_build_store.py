@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from training.build_store import write_object_set, write_pipelines
-from training.lmo import OBJ_IDS, box_keypoints_mm, models_info
+from training.lmo import LMO_DIR, OBJ_IDS, box_keypoints_mm, models_info
+
+pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
 
 
 def test_box_keypoints_order_x_slowest_then_centre() -> None:

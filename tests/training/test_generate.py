@@ -9,6 +9,9 @@ import numpy as np
 import pytest
 
 from training.bop_io import load_split
+from training.lmo import LMO_DIR
+
+pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
 
 
 @pytest.fixture(scope="module")

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
-from training.lmo import camera_K, load_camera, load_mesh
+from training.lmo import LMO_DIR, camera_K, load_camera, load_mesh
 from training.render import Draw, Light, projection_from_K
+
+pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
 
 
 def test_projection_matrix_maps_principal_point_to_centre_of_pixel() -> None:
