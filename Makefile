@@ -42,5 +42,9 @@ bench-geometry: $(VENV)/.installed-test
 bench: $(VENV)/.installed-bench
 	$(BIN)/python benchmarks/perf_report.py --store $(STORE) $(BENCH_ARGS)
 
+# a bounded soak at about 70% of saturation (default 10 minutes; SOAK_ARGS="--duration 60s")
+soak: $(VENV)/.installed-test
+	$(BIN)/python benchmarks/soak.py $(SOAK_ARGS)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

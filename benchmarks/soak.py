@@ -99,9 +99,22 @@ def start_server(store: Path, port: int, log: Any) -> subprocess.Popen[bytes]:
     # the server's log goes to a file: an unread pipe would fill and block the server
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--host", "127.0.0.1", "--port",
-         str(port), "--store", str(store)],
-        env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--store",
+            str(store),
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        cwd=ROOT,
     )
 
 
@@ -124,8 +137,12 @@ class Load:
         self.client = client
         ctype = "image/jpeg" if rgb[:2] == b"\xff\xd8" else "image/png"
         # encoded once: the client's CPU goes to sending, not to building multipart bodies
-        req = httpx.Request("POST", "http://soak/v1/pose", files={"rgb": ("rgb", rgb, ctype)},
-                            data={"camera": json.dumps(camera)})
+        req = httpx.Request(
+            "POST",
+            "http://soak/v1/pose",
+            files={"rgb": ("rgb", rgb, ctype)},
+            data={"camera": json.dumps(camera)},
+        )
         self.body = req.read()
         self.headers = {"content-type": req.headers["content-type"]}
         self.samples: list[tuple[float, float, bool]] = []
@@ -211,8 +228,9 @@ async def soak(args: argparse.Namespace) -> int:
         limits = httpx.Limits(max_connections=256, max_keepalive_connections=64)
         timeout = httpx.Timeout(60.0)
         try:
-            async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", limits=limits,
-                                         timeout=timeout) as client:
+            async with httpx.AsyncClient(
+                base_url=f"http://127.0.0.1:{port}", limits=limits, timeout=timeout
+            ) as client:
                 try:
                     await wait_ready(client, proc)
                 except RuntimeError as exc:
@@ -220,15 +238,20 @@ async def soak(args: argparse.Namespace) -> int:
                     tail = log_path.read_text(errors="replace")[-2000:]
                     print(f"server failed: {exc}\n{tail}", file=sys.stderr)
                     return 2
-                print(f"server pid {proc.pid} on port {port}; RSS {rss_mb(proc.pid):.1f} MB",
-                      flush=True)
+                print(
+                    f"server pid {proc.pid} on port {port}; RSS {rss_mb(proc.pid):.1f} MB",
+                    flush=True,
+                )
                 probe = Load(client, rgb, camera)
                 sat = await closed_loop(probe, args.probe_concurrency, args.probe)
                 probe_errors = sum(1 for s in probe.samples if not s[2])
                 rate = args.load * sat
-                print(f"probe: {sat:.1f} req/s saturated with {args.probe_concurrency} clients "
-                      f"over {args.probe:g} s ({probe_errors} errors); open loop at "
-                      f"{rate:.1f} req/s ({args.load:.0%}) for {args.duration:g} s", flush=True)
+                print(
+                    f"probe: {sat:.1f} req/s saturated with {args.probe_concurrency} clients "
+                    f"over {args.probe:g} s ({probe_errors} errors); open loop at "
+                    f"{rate:.1f} req/s ({args.load:.0%}) for {args.duration:g} s",
+                    flush=True,
+                )
                 load = Load(client, rgb, camera)
                 rss: list[tuple[float, float]] = []
                 await open_loop(load, rate, args.duration, proc.pid, rss)
@@ -245,19 +268,26 @@ async def soak(args: argparse.Namespace) -> int:
 
 
 def report(
-    args: argparse.Namespace, sat: float, rate: float, load: Load,
-    rss: list[tuple[float, float]], what: str,
+    args: argparse.Namespace,
+    sat: float,
+    rate: float,
+    load: Load,
+    rss: list[tuple[float, float]],
+    what: str,
 ) -> int:
     ws = windows(load.samples, rss, args.window)
     print(f"{'window':>10} {'req':>6} {'err':>4} {'p50 ms':>8} {'p99 ms':>8} {'RSS MB':>8}")
     for w in ws:
         mb = w.rss_mb[-1] if w.rss_mb else float("nan")
-        print(f"{w.start_s:>9.0f}s {len(w.latencies_ms):>6} {w.errors:>4} {w.p(50):>8.1f} "
-              f"{w.p(99):>8.1f} {mb:>8.1f}")
+        print(
+            f"{w.start_s:>9.0f}s {len(w.latencies_ms):>6} {w.errors:>4} {w.p(50):>8.1f} "
+            f"{w.p(99):>8.1f} {mb:>8.1f}"
+        )
     measured = [w for w in ws if w.start_s >= args.warmup and len(w.latencies_ms) >= 20]
     if len(measured) < 2:
-        print("too few windows after warm-up: run longer or use a smaller --window",
-              file=sys.stderr)
+        print(
+            "too few windows after warm-up: run longer or use a smaller --window", file=sys.stderr
+        )
         return 1
     first, last = measured[0], measured[-1]
     drift = (last.p(99) - first.p(99)) / first.p(99)
@@ -271,38 +301,69 @@ def report(
         f"RSS growth < {TARGET_RSS_GROWTH:.0%}": growth < TARGET_RSS_GROWTH,
         f"p99 drift < {TARGET_P99_DRIFT:.0%}": drift < TARGET_P99_DRIFT,
     }
-    print(f"requests {len(load.samples)} at {achieved:.1f} req/s; errors {errors} "
-          f"{load.statuses}; the client sent at most {load.max_send_lag_s * 1000:.0f} ms late")
-    print(f"p99 first window {first.p(99):.1f} ms -> last {last.p(99):.1f} ms: drift "
-          f"{drift:+.1%}")
+    print(
+        f"requests {len(load.samples)} at {achieved:.1f} req/s; errors {errors} "
+        f"{load.statuses}; the client sent at most {load.max_send_lag_s * 1000:.0f} ms late"
+    )
+    print(f"p99 first window {first.p(99):.1f} ms -> last {last.p(99):.1f} ms: drift {drift:+.1%}")
     print(f"RSS {rss_start:.1f} MB -> {rss_end:.1f} MB: growth {growth:+.1%}")
+    # not a target, a reading aid: a steady climb differs from one noisy window
+    mid_s = np.array([w.start_s + args.window / 2 for w in measured])
+    slope_ms_per_min = float(np.polyfit(mid_s, [w.p(99) for w in measured], 1)[0]) * 60.0
+    print(f"p99 trend over the measured windows: {slope_ms_per_min:+.1f} ms/min (least squares)")
     for name, ok in checks.items():
         print(f"  {'PASS' if ok else 'FAIL'}  {name}")
-    print(json.dumps({
-        "store": what, "saturation_rps": round(sat, 2), "rate_rps": round(rate, 2),
-        "duration_s": args.duration, "requests": len(load.samples), "errors": errors,
-        "statuses": load.statuses, "p99_first_ms": round(first.p(99), 2),
-        "p99_last_ms": round(last.p(99), 2), "p99_drift": round(drift, 4),
-        "p50_all_ms": round(float(np.percentile([s[1] for s in load.samples], 50)), 2),
-        "rss_start_mb": round(rss_start, 1), "rss_end_mb": round(rss_end, 1),
-        "rss_growth": round(growth, 4), "max_send_lag_ms": round(load.max_send_lag_s * 1000, 1),
-        "passed": all(checks.values()),
-    }))
+    print(
+        json.dumps(
+            {
+                "store": what,
+                "saturation_rps": round(sat, 2),
+                "rate_rps": round(rate, 2),
+                "duration_s": args.duration,
+                "requests": len(load.samples),
+                "errors": errors,
+                "statuses": load.statuses,
+                "p99_first_ms": round(first.p(99), 2),
+                "p99_last_ms": round(last.p(99), 2),
+                "p99_drift": round(drift, 4),
+                "p50_all_ms": round(float(np.percentile([s[1] for s in load.samples], 50)), 2),
+                "rss_start_mb": round(rss_start, 1),
+                "rss_end_mb": round(rss_end, 1),
+                "rss_growth": round(growth, 4),
+                "p99_trend_ms_per_min": round(slope_ms_per_min, 2),
+                "max_send_lag_ms": round(load.max_send_lag_s * 1000, 1),
+                "passed": all(checks.values()),
+            }
+        )
+    )
     return 0 if all(checks.values()) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--duration", type=parse_duration, default=600.0,
-                    help="open-loop run length: 600, 60s, 3m (default 10m)")
-    ap.add_argument("--probe", type=parse_duration, default=15.0,
-                    help="closed-loop probe length (default 15s)")
+    ap.add_argument(
+        "--duration",
+        type=parse_duration,
+        default=600.0,
+        help="open-loop run length: 600, 60s, 3m (default 10m)",
+    )
+    ap.add_argument(
+        "--probe", type=parse_duration, default=15.0, help="closed-loop probe length (default 15s)"
+    )
     ap.add_argument("--probe-concurrency", type=int, default=8)
     ap.add_argument("--load", type=float, default=0.7, help="fraction of saturation (0.7)")
-    ap.add_argument("--window", type=parse_duration, default=None,
-                    help="latency window (default duration/10, at least 5s)")
-    ap.add_argument("--warmup", type=parse_duration, default=None,
-                    help="windows starting before this are not compared (default one window)")
+    ap.add_argument(
+        "--window",
+        type=parse_duration,
+        default=None,
+        help="latency window (default duration/10, at least 5s)",
+    )
+    ap.add_argument(
+        "--warmup",
+        type=parse_duration,
+        default=None,
+        help="windows starting before this are not compared (default one window)",
+    )
     args = ap.parse_args(argv)
     if args.window is None:
         args.window = max(5.0, args.duration / 10.0)

@@ -85,7 +85,7 @@ class Runtime:
                 max_delay_ms=cfg.max_delay_ms,
                 queue_size=cfg.queue_size,
                 observer=observer,
-                call_timeout_s=settings.limits.max_timeout_ms / 1000.0,
+                call_timeout_s=settings.limits.model_call_timeout_ms / 1000.0,
             )
         self.pipelines: dict[str, PosePipeline] = {}
         for name, p in self.store.pipelines.items():
@@ -97,7 +97,7 @@ class Runtime:
                 self.workers[p.detector],
                 self.workers[p.pose_model],
             )
-        self.ready = False
+        self._warm = False
         self.warmup_s = 0.0
 
     def pipeline(self, name: str | None) -> PosePipeline:
@@ -127,10 +127,15 @@ class Runtime:
         if self.settings.batching.warmup:
             await asyncio.to_thread(self.warm_up)
         self.warmup_s = time.monotonic() - t0
-        self.ready = True
+        self._warm = True
         log.info("models warmed up in %.2f s", self.warmup_s)
 
+    @property
+    def ready(self) -> bool:
+        """Warmed up, and every batching loop still running."""
+        return self._warm and all(w.alive for w in self.workers.values())
+
     async def stop(self) -> None:
-        self.ready = False
+        self._warm = False
         for w in self.workers.values():
             await w.stop()

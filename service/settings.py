@@ -40,6 +40,7 @@ class LimitSettings(BaseModel):
     max_detections: int = Field(default=50, ge=1)
     default_timeout_ms: int = Field(default=10_000, ge=1)
     max_timeout_ms: int = Field(default=60_000, ge=1)
+    model_call_timeout_ms: int = Field(default=30_000, ge=1)
 
 
 class FetchSettings(BaseModel):

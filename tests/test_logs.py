@@ -101,8 +101,11 @@ async def test_no_image_bytes_and_no_keys_in_any_log_record(
         await c.post("/v1/pose", headers=auth, **form(scenario))
         await c.post("/v1/pose", headers=auth, **form(scenario, rgb=scenario.rgb_png[:300]))
         await c.post("/v1/pose", headers=auth, json={"rgb_base64": b64, "camera": scenario.camera})
-        await c.post("/v1/pose", headers=auth,
-                     json={"rgb_base64": b64[:-7] + "!!", "camera": scenario.camera})
+        await c.post(
+            "/v1/pose",
+            headers=auth,
+            json={"rgb_base64": b64[:-7] + "!!", "camera": scenario.camera},
+        )
         await c.post("/v1/pose", headers={"X-API-Key": KEY + "-wrong"}, **form(scenario))
     text = root_lines.getvalue()
     assert text.count("\n") >= 5

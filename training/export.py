@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -96,17 +97,18 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
     out_names = ["output0"] if name == "lmo-detector" else ["keypoints", "confidence"]
     dest = store / "models" / name / "1" / "model.onnx"
     dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_suffix(".onnx.tmp")  # replaced atomically once checked: a serving store
     tens = tuple(torch.from_numpy(v) for v in inputs.values())
     dyn = {n: {0: "batch"} for n in in_names + out_names}
-    torch.onnx.export(model, tens, str(dest), input_names=in_names, output_names=out_names,
+    torch.onnx.export(model, tens, str(tmp), input_names=in_names, output_names=out_names,
                       dynamic_axes=dyn, opset_version=17, dynamo=False)
     with torch.no_grad():
         ref = model(*tens)
     ref = ref if isinstance(ref, tuple) else (ref,)
-    _declare_output_shapes(dest, [tuple(r.shape[1:]) for r in ref])
+    _declare_output_shapes(tmp, [tuple(r.shape[1:]) for r in ref])
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(str(dest), so, providers=["CPUExecutionProvider"])
+    sess = ort.InferenceSession(str(tmp), so, providers=["CPUExecutionProvider"])
     got = sess.run(None, inputs)
     diff = max(float(np.abs(r.numpy() - g).max()) for r, g in zip(ref, got, strict=True))
     timings = {}
@@ -119,6 +121,7 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
             sess.run(None, feed)
             ts.append((time.perf_counter() - t0) * 1000)
         timings[str(b)] = float(np.median(ts))
+    os.replace(tmp, dest)
     info = {
         "name": name, "file": str(dest), "size_bytes": dest.stat().st_size,
         "params": int(sum(p.numel() for p in model.parameters())),

@@ -12,7 +12,6 @@ import numpy as np
 from training.ply import Mesh, read_ply
 
 
-
 def _lmo_dir() -> Path:
     """$SEXTANT_LMO_DIR, else shared/data/lmo beside the repository, else /work/shared/data/lmo."""
     if os.environ.get("SEXTANT_LMO_DIR"):

@@ -107,6 +107,7 @@ class BatchWorker(Generic[P, R]):
         self._task: asyncio.Task[None] | None = None
         self._executor = self._new_executor()
         self._incoming = 0
+        self._stopped = False
         self._arrival = asyncio.Event()
         self.batches_run = 0
 
@@ -119,8 +120,16 @@ class BatchWorker(Generic[P, R]):
     def depth(self) -> int:
         return self._queue.qsize() if self._queue is not None else 0
 
+    @property
+    def alive(self) -> bool:
+        """True while the batching loop runs."""
+        return self._task is not None and not self._task.done()
+
     async def start(self) -> None:
         if self._task is None:
+            if self._stopped:  # a restart after stop(): the old thread pool is shut down
+                self._executor = self._new_executor()
+                self._stopped = False
             self._queue = asyncio.Queue(maxsize=self.queue_size)
             self._task = asyncio.create_task(self._loop(), name=f"batch-{self.name}")
 
@@ -136,6 +145,7 @@ class BatchWorker(Generic[P, R]):
                 if not item.future.done():
                     item.future.set_exception(Overloaded("the service is shutting down"))
         self._executor.shutdown(wait=False, cancel_futures=True)
+        self._stopped = True
 
     def run_now(self, payloads: list[P]) -> Sequence[R | Exception]:
         """Run one batch synchronously, bypassing the queue (warm-up)."""
@@ -243,53 +253,64 @@ class BatchWorker(Generic[P, R]):
         return live
 
     async def _loop(self) -> None:
-        loop = asyncio.get_running_loop()
         while True:
             batch = self._live(await self._next_batch())
             self._observer.on_queue_depth(self.name, self.depth)
             if not batch:
                 continue
-            started = time.monotonic()
-            call = loop.run_in_executor(self._executor, self._run_batch, [i.payload for i in batch])
             try:
-                results = await asyncio.wait_for(asyncio.shield(call), timeout=self.call_timeout_s)
-                error: Exception | None = None
-            except TimeoutError:
-                # the thread cannot be killed: abandon it and carry on with a fresh one
-                log.error(
-                    "model %s hung for %.1f s; replacing its thread", self.name, self.call_timeout_s
-                )
-                self._executor.shutdown(wait=False)
-                self._executor = self._new_executor()
-                results, error = (
-                    [],
-                    DeadlineExceeded(
-                        f"model {self.name!r} did not answer within {self.call_timeout_s:g} s"
-                    ),
-                )
-            except SextantError as exc:
-                results, error = [], exc
-            except Exception as exc:
-                log.exception("model %s raised", self.name)
-                results, error = [], InferenceError(f"model {self.name!r} failed: {exc}")
-            seconds = time.monotonic() - started
-            self.batches_run += 1
-            self._observer.on_batch(self.name, len(batch), seconds)
-            if error is None and len(results) != len(batch):
-                error = InferenceError(
-                    f"model {self.name!r} returned {len(results)} results for {len(batch)} items"
-                )
-            for i, item in enumerate(batch):
-                if item.future.done():
-                    continue
-                timing = ItemTiming(
-                    batch_size=len(batch),
-                    queue_wait_ms=(started - item.enqueued) * 1000.0,
-                    compute_ms=seconds * 1000.0,
-                    batch_id=self.batches_run,
-                )
-                outcome = error if error is not None else results[i]
-                if isinstance(outcome, Exception):
-                    item.future.set_exception(outcome)
-                else:
-                    item.future.set_result((outcome, timing))
+                await self._serve(batch)
+            except Exception as exc:  # a bug here must not kill the worker silently
+                log.exception("worker %s failed a batch", self.name)
+                for item in batch:
+                    if not item.future.done():
+                        item.future.set_exception(
+                            InferenceError(f"worker {self.name!r} failed: {exc}")
+                        )
+
+    async def _serve(self, batch: list[_Item[P]]) -> None:
+        loop = asyncio.get_running_loop()
+        started = time.monotonic()
+        try:
+            call = loop.run_in_executor(self._executor, self._run_batch, [i.payload for i in batch])
+            results = await asyncio.wait_for(asyncio.shield(call), timeout=self.call_timeout_s)
+            error: Exception | None = None
+        except TimeoutError:
+            # the thread cannot be killed: abandon it and carry on with a fresh one
+            log.error(
+                "model %s hung for %.1f s; replacing its thread", self.name, self.call_timeout_s
+            )
+            self._executor.shutdown(wait=False)
+            self._executor = self._new_executor()
+            results, error = (
+                [],
+                DeadlineExceeded(
+                    f"model {self.name!r} did not answer within {self.call_timeout_s:g} s"
+                ),
+            )
+        except SextantError as exc:
+            results, error = [], exc
+        except Exception as exc:
+            log.exception("model %s raised", self.name)
+            results, error = [], InferenceError(f"model {self.name!r} failed: {exc}")
+        seconds = time.monotonic() - started
+        self.batches_run += 1
+        self._observer.on_batch(self.name, len(batch), seconds)
+        if error is None and len(results) != len(batch):
+            error = InferenceError(
+                f"model {self.name!r} returned {len(results)} results for {len(batch)} items"
+            )
+        for i, item in enumerate(batch):
+            if item.future.done():
+                continue
+            timing = ItemTiming(
+                batch_size=len(batch),
+                queue_wait_ms=(started - item.enqueued) * 1000.0,
+                compute_ms=seconds * 1000.0,
+                batch_id=self.batches_run,
+            )
+            outcome = error if error is not None else results[i]
+            if isinstance(outcome, Exception):
+                item.future.set_exception(outcome)
+            else:
+                item.future.set_result((outcome, timing))

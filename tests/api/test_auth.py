@@ -30,11 +30,14 @@ def auth(request: pytest.FixtureRequest, tmp_path: Path) -> dict[str, Any]:
     return {"api_keys_file": str(_keys_file(tmp_path))}
 
 
-@pytest.mark.parametrize("headers", [
-    {"Authorization": f"Bearer {KEY}"},
-    {"Authorization": f"bearer {OTHER}"},
-    {"X-API-Key": KEY},
-])
+@pytest.mark.parametrize(
+    "headers",
+    [
+        {"Authorization": f"Bearer {KEY}"},
+        {"Authorization": f"bearer {OTHER}"},
+        {"X-API-Key": KEY},
+    ],
+)
 async def test_a_valid_key_is_accepted(
     client_for: Any, auth: dict[str, Any], headers: dict[str, str]
 ) -> None:
@@ -43,20 +46,25 @@ async def test_a_valid_key_is_accepted(
         assert r.status_code == 200, r.text
 
 
-@pytest.mark.parametrize("headers", [
-    {},
-    {"Authorization": "Bearer wrong"},
-    {"Authorization": f"Basic {KEY}"},
-    {"Authorization": "Bearer "},
-    {"X-API-Key": KEY[:-1]},
-    {"X-API-Key": "wrong", "Authorization": f"Bearer {KEY}"},  # X-API-Key wins when both given
-])
+@pytest.mark.parametrize(
+    "headers",
+    [
+        {},
+        {"Authorization": "Bearer wrong"},
+        {"Authorization": f"Basic {KEY}"},
+        {"Authorization": "Bearer "},
+        {"X-API-Key": KEY[:-1]},
+        {"X-API-Key": "wrong", "Authorization": f"Bearer {KEY}"},  # X-API-Key wins when both given
+    ],
+)
 async def test_a_missing_or_wrong_key_is_401(
     client_for: Any, auth: dict[str, Any], headers: dict[str, str], scenario: Scenario
 ) -> None:
     async with client_for(auth=auth) as c:
-        for r in (await c.get("/v1/models", headers=headers),
-                  await c.post("/v1/pose", headers=headers, **form(scenario))):
+        for r in (
+            await c.get("/v1/models", headers=headers),
+            await c.post("/v1/pose", headers=headers, **form(scenario)),
+        ):
             body = assert_problem(r, 401)
             assert body["type"] == "/problems/unauthorized"
             assert r.headers["www-authenticate"].startswith("Bearer")
@@ -89,8 +97,7 @@ async def test_keys_never_appear_in_logs(
     caplog.set_level(logging.DEBUG)
     async with client_for(auth={"api_keys": [KEY]}) as c:
         await c.post("/v1/pose", headers={"Authorization": f"Bearer {KEY}"}, **form(scenario))
-        await c.post("/v1/pose", headers={"X-API-Key": KEY},
-                     **form(scenario, rgb=b"not an image"))
+        await c.post("/v1/pose", headers={"X-API-Key": KEY}, **form(scenario, rgb=b"not an image"))
         await c.get("/v1/models", headers={"X-API-Key": KEY + "x"})
         await c.get("/v1/models", headers={"Authorization": f"Bearer {OTHER}"})
     assert caplog.records, "the access log should have logged the requests"
@@ -102,8 +109,10 @@ async def test_keys_never_appear_in_logs(
 async def test_cors_is_off_by_default(client: httpx.AsyncClient) -> None:
     r = await client.get("/healthz", headers={"Origin": "https://app.example"})
     assert "access-control-allow-origin" not in r.headers
-    pre = await client.options("/v1/pose", headers={
-        "Origin": "https://app.example", "Access-Control-Request-Method": "POST"})
+    pre = await client.options(
+        "/v1/pose",
+        headers={"Origin": "https://app.example", "Access-Control-Request-Method": "POST"},
+    )
     assert "access-control-allow-origin" not in pre.headers
 
 
@@ -111,9 +120,14 @@ async def test_cors_when_origins_are_set(client_for: Any, scenario: Scenario) ->
     origin = "https://app.example"
     async with client_for(cors_origins=[origin], auth={"api_keys": [KEY]}) as c:
         # a preflight carries no credentials: it must pass before the key check
-        pre = await c.options("/v1/pose", headers={
-            "Origin": origin, "Access-Control-Request-Method": "POST",
-            "Access-Control-Request-Headers": "authorization, content-type, x-request-id"})
+        pre = await c.options(
+            "/v1/pose",
+            headers={
+                "Origin": origin,
+                "Access-Control-Request-Method": "POST",
+                "Access-Control-Request-Headers": "authorization, content-type, x-request-id",
+            },
+        )
         assert pre.status_code == 200, pre.text
         assert pre.headers["access-control-allow-origin"] == origin
         assert "POST" in pre.headers["access-control-allow-methods"]
@@ -125,6 +139,8 @@ async def test_cors_when_origins_are_set(client_for: Any, scenario: Scenario) ->
         # another origin gets no CORS grant
         other = await c.get("/healthz", headers={"Origin": "https://evil.example"})
         assert "access-control-allow-origin" not in other.headers
-        bad = await c.options("/v1/pose", headers={
-            "Origin": "https://evil.example", "Access-Control-Request-Method": "POST"})
+        bad = await c.options(
+            "/v1/pose",
+            headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"},
+        )
         assert bad.status_code == 400

@@ -67,8 +67,9 @@ async def test_a_hanging_model_fails_only_its_requests_and_the_worker_recovers(
     scenario: Scenario, caplog: pytest.LogCaptureFixture
 ) -> None:
     factory, made = counting_factory(POSE_2D, hold_calls=1)
-    app = create_app(make_settings(scenario.store, batching={"warmup": False}),
-                     session_factory=factory)
+    app = create_app(
+        make_settings(scenario.store, batching={"warmup": False}), session_factory=factory
+    )
     # the worker gives a model call 0.3 s before it abandons the thread and starts a fresh one
     app.state.runtime.workers[POSE_2D].call_timeout_s = 0.3
     try:
@@ -94,10 +95,19 @@ async def _raw_request(
 ) -> list[dict[str, Any]]:
     """One ASGI call whose client sends the body, then goes away when ``disconnect`` is set."""
     scope = {
-        "type": "http", "asgi": {"version": "3.0"}, "http_version": "1.1", "method": "POST",
-        "scheme": "http", "path": "/v1/pose", "raw_path": b"/v1/pose", "query_string": b"",
-        "root_path": "", "headers": [(k.lower(), v) for k, v in headers.raw],
-        "client": ("127.0.0.1", 50000), "server": ("sextant.test", 80), "state": {},
+        "type": "http",
+        "asgi": {"version": "3.0"},
+        "http_version": "1.1",
+        "method": "POST",
+        "scheme": "http",
+        "path": "/v1/pose",
+        "raw_path": b"/v1/pose",
+        "query_string": b"",
+        "root_path": "",
+        "headers": [(k.lower(), v) for k, v in headers.raw],
+        "client": ("127.0.0.1", 50000),
+        "server": ("sextant.test", 80),
+        "state": {},
     }
     sent_body = False
     messages: list[dict[str, Any]] = []
@@ -119,9 +129,10 @@ async def _raw_request(
 
 async def test_a_client_that_goes_away_has_its_queued_crops_dropped(scenario: Scenario) -> None:
     factory, made = counting_factory(POSE_2D, hold_calls=1)
-    app = create_app(make_settings(scenario.store, batching={"warmup": False,
-                                                             "max_batch_size": 1}),
-                     session_factory=factory)
+    app = create_app(
+        make_settings(scenario.store, batching={"warmup": False, "max_batch_size": 1}),
+        session_factory=factory,
+    )
     pose = app.state.runtime.workers[POSE_2D]
     async with running_client(app) as c:
         busy = asyncio.ensure_future(c.post("/v1/pose", **form(scenario)))
@@ -157,11 +168,14 @@ def _broken_store(scenario: Scenario, root: Path, mode: str) -> Path:
     return store
 
 
-@pytest.mark.parametrize("mode,error,needle", [
-    ("corrupt", StoreError, "cannot load the model"),
-    ("empty", StoreError, "cannot load the model"),
-    ("mismatched", ManifestError, "no input named 'image'"),
-])
+@pytest.mark.parametrize(
+    "mode,error,needle",
+    [
+        ("corrupt", StoreError, "cannot load the model"),
+        ("empty", StoreError, "cannot load the model"),
+        ("mismatched", ManifestError, "no input named 'image'"),
+    ],
+)
 def test_a_broken_model_fails_start_up_clearly(
     scenario: Scenario, tmp_path: Path, mode: str, error: type[Exception], needle: str
 ) -> None:
@@ -203,10 +217,13 @@ async def test_bad_uploads_leak_no_file_handles(client_for: Any, scenario: Scena
         for i in range(50):
             kwargs = bad[i % len(bad)]
             statuses.add((await c.post("/v1/pose", **kwargs)).status_code)
-        truncated = b"--b\r\nContent-Disposition: form-data; name=\"rgb\"; filename=\"a\"\r\n\r\n"
+        truncated = b'--b\r\nContent-Disposition: form-data; name="rgb"; filename="a"\r\n\r\n'
         for _ in range(5):
-            r = await c.post("/v1/pose", content=truncated + big_garbage,
-                             headers={"content-type": "multipart/form-data; boundary=b"})
+            r = await c.post(
+                "/v1/pose",
+                content=truncated + big_garbage,
+                headers={"content-type": "multipart/form-data; boundary=b"},
+            )
             statuses.add(r.status_code)
         big = await c.post("/v1/pose", **form(scenario, rgb=os.urandom(2_100_000)))
         statuses.add(big.status_code)
@@ -214,4 +231,3 @@ async def test_bad_uploads_leak_no_file_handles(client_for: Any, scenario: Scena
         after = _open_fds()
     assert statuses <= {400, 413, 422}, statuses
     assert after <= before + 2, (before, after)  # 55 leaked temp files would show as +55
-

@@ -225,3 +225,17 @@ async def test_a_batch_waits_for_announced_items_only() -> None:
         assert calls[2] == [4]
     finally:
         await w.stop()
+
+
+async def test_a_stopped_worker_can_start_again() -> None:
+    calls: list[list[int]] = []
+    w = BatchWorker("m", doubling(calls), max_batch_size=2, max_delay_ms=1, queue_size=8)
+    await w.start()
+    assert (await w.submit(1, deadline=far()))[0] == 2
+    await w.stop()
+    assert not w.alive
+    await w.start()
+    try:
+        assert w.alive and (await w.submit(2, deadline=far()))[0] == 4
+    finally:
+        await w.stop()

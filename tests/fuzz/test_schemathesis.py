@@ -44,8 +44,9 @@ class FixtureApp:
     """An ASGI app that forwards to one built on the session's fixture store.
 
     The spec is loaded at import (collection needs its operations) but the store is a fixture, so
-    the real app is plugged in by ``_plug_app``. schemathesis runs the lifespan once, on its own
-    event-loop thread, and keeps it for the process.
+    the real app is plugged in by ``_plug_app``. (``schemathesis.pytest.from_fixture`` is the
+    usual way, but under pytest 9.2 it fails: 'Function' object has no attribute '_nodeid'.)
+    schemathesis runs the lifespan on its own event-loop thread, once per test.
     """
 
     def __init__(self) -> None:
