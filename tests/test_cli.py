@@ -36,12 +36,17 @@ def test_models_check_names_the_bad_field(
 
 def test_settings_sources(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     cfg = tmp_path / "sextant.toml"
-    cfg.write_text('port = 9001\n[limits]\nmax_pixels = 1234\n[batching.per_model.det]\n'
-                   'max_batch_size = 2\n')
+    cfg.write_text(
+        "port = 9001\n[limits]\nmax_pixels = 1234\n[batching.per_model.det]\nmax_batch_size = 2\n"
+    )
     monkeypatch.setenv("SEXTANT_LIMITS__MAX_DETECTIONS", "7")
     s = load_settings(cfg, host="0.0.0.0")
     assert (s.host, s.port, s.limits.max_pixels, s.limits.max_detections) == (
-        "0.0.0.0", 9001, 1234, 7)
+        "0.0.0.0",
+        9001,
+        1234,
+        7,
+    )
     assert s.batching.per_model == {"det": {"max_batch_size": 2}}
     monkeypatch.setenv("SEXTANT_PORT", "9002")
     assert load_settings(cfg).port == 9002  # env beats the file

@@ -250,3 +250,13 @@ async def test_a_failing_pose_model_is_500_and_the_service_recovers(
         broken["on"] = False
         r = await c.post("/v1/pose", **form(scenario))
         assert r.status_code == 200
+
+
+async def test_a_streamed_body_over_the_cap_is_413(client_for, scenario: Scenario) -> None:
+    async def chunks():
+        for _ in range(64):
+            yield b"x" * 1024
+
+    async with client_for(limits={"max_request_bytes": 8192}) as c:
+        r = await c.post("/v1/pose", content=chunks(), headers={"content-type": "application/json"})
+        assert_problem(r, 413, "body")

@@ -53,7 +53,14 @@ async def test_each_kind_returns_the_encoded_pose(
     assert abs(np.linalg.norm(q) - 1.0) < 1e-6
     assert (pose["size_m"] is not None) == (kind == "nocs")
     assert set(body["timings_ms"]) == {
-        "fetch", "decode", "queue_wait", "detect", "pose", "solve", "refine", "total"
+        "fetch",
+        "decode",
+        "queue_wait",
+        "detect",
+        "pose",
+        "solve",
+        "refine",
+        "total",
     }
     assert body["batch"]["detector"] >= 1 and all(b >= 1 for b in body["batch"]["pose"])
 
@@ -111,9 +118,9 @@ async def test_concurrent_requests_share_model_calls(
 ) -> None:
     import asyncio
 
-    rs = await asyncio.gather(*(
-        client.post("/v1/pose", **multipart(scenario, depth=False)) for _ in range(8)
-    ))
+    rs = await asyncio.gather(
+        *(client.post("/v1/pose", **multipart(scenario, depth=False)) for _ in range(8))
+    )
     assert all(r.status_code == 200 for r in rs)
     sizes = [r.json()["batch"]["detector"] for r in rs]
     assert max(sizes) > 1  # max_batch_size is 4 in the fixture store

@@ -216,11 +216,10 @@ async def test_a_batch_waits_for_announced_items_only() -> None:
             await asyncio.gather(first, second)
         assert calls[1] == [2, 3]
         # an announcement withdrawn (the request failed before submitting) releases the batch
-        with w.incoming():
-            with w.incoming() as c:
-                pending = asyncio.ensure_future(w.submit(4, deadline=far(), incoming=c))
-                await asyncio.sleep(0.05)
-                assert not pending.done()  # still waiting for the other announced item
+        with w.incoming(), w.incoming() as c:
+            pending = asyncio.ensure_future(w.submit(4, deadline=far(), incoming=c))
+            await asyncio.sleep(0.05)
+            assert not pending.done()  # still waiting for the other announced item
         await pending
         assert calls[2] == [4]
     finally:

@@ -19,10 +19,19 @@ def head(anchors: list[tuple[float, float, float, float, int, float]], c: int) -
 
 
 def test_yolov8_keeps_confident_anchors_and_suppresses_duplicates() -> None:
-    raw = head([(50, 50, 20, 20, 0, 0.9), (51, 50, 20, 20, 0, 0.8), (51, 50, 20, 20, 1, 0.7),
-                (200, 100, 10, 30, 1, 0.6), (10, 10, 5, 5, 0, 0.1)], c=2)
-    det = decode_yolov8(raw, num_classes=2, score_threshold=0.25, iou_threshold=0.5,
-                        max_detections=10)
+    raw = head(
+        [
+            (50, 50, 20, 20, 0, 0.9),
+            (51, 50, 20, 20, 0, 0.8),
+            (51, 50, 20, 20, 1, 0.7),
+            (200, 100, 10, 30, 1, 0.6),
+            (10, 10, 5, 5, 0, 0.1),
+        ],
+        c=2,
+    )
+    det = decode_yolov8(
+        raw, num_classes=2, score_threshold=0.25, iou_threshold=0.5, max_detections=10
+    )
     assert det.scores.tolist() == pytest.approx([0.9, 0.7, 0.6])
     assert det.class_idx.tolist() == [0, 1, 1]  # NMS is class-wise: the class-1 twin survives
     np.testing.assert_allclose(det.boxes_xyxy[0], [40, 40, 60, 60])
@@ -30,19 +39,20 @@ def test_yolov8_keeps_confident_anchors_and_suppresses_duplicates() -> None:
 
 def test_yolov8_max_detections_and_shape_check() -> None:
     raw = head([(10 * i + 5, 5, 4, 4, 0, 0.5 + i / 100) for i in range(20)], c=1)
-    det = decode_yolov8(raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5,
-                        max_detections=5)
+    det = decode_yolov8(
+        raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5, max_detections=5
+    )
     assert len(det) == 5 and det.scores[0] == pytest.approx(0.69)
     with pytest.raises(InferenceError, match=r"\[4\+3, A\]"):
-        decode_yolov8(raw, num_classes=3, score_threshold=0.2, iou_threshold=0.5,
-                      max_detections=5)
+        decode_yolov8(raw, num_classes=3, score_threshold=0.2, iou_threshold=0.5, max_detections=5)
 
 
 def test_yolov8_ignores_nan_and_degenerate_boxes() -> None:
     raw = head([(50, 50, 20, 20, 0, 0.9), (60, 60, 0, 20, 0, 0.9)], c=1)
     raw[0, 0] = np.nan
-    det = decode_yolov8(raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5,
-                        max_detections=5)
+    det = decode_yolov8(
+        raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5, max_detections=5
+    )
     assert len(det) == 0
 
 
@@ -50,8 +60,9 @@ def test_end2end_filters_padding_and_bad_labels() -> None:
     boxes = np.array([[0, 0, 10, 10], [5, 5, 20, 20], [0, 0, 1, 1], [1, 1, 2, 2]], np.float32)
     scores = np.array([0.3, 0.9, 0.0, 0.8], np.float32)
     labels = np.array([1, 0, 0, 7])
-    det = decode_end2end(boxes, scores, labels, num_classes=2, score_threshold=0.25,
-                         max_detections=10)
+    det = decode_end2end(
+        boxes, scores, labels, num_classes=2, score_threshold=0.25, max_detections=10
+    )
     assert det.scores.tolist() == pytest.approx([0.9, 0.3]) and det.class_idx.tolist() == [0, 1]
 
 
@@ -73,5 +84,6 @@ def test_letterbox_round_trip() -> None:
 def test_crop_window_is_square_and_centred() -> None:
     w = crop_window((100, 100, 140, 120), 1.5)
     assert w.side == pytest.approx(60) and w.x0 == pytest.approx(90) and w.y0 == pytest.approx(80)
-    np.testing.assert_allclose(w.to_image_px(w.to_crop_norm(np.array([[123.0, 97.0]]))),
-                               [[123.0, 97.0]])
+    np.testing.assert_allclose(
+        w.to_image_px(w.to_crop_norm(np.array([[123.0, 97.0]]))), [[123.0, 97.0]]
+    )

@@ -30,9 +30,9 @@ def edit(path: Path, change) -> None:
 
 def test_the_fixture_store_loads(store_copy: Path) -> None:
     store = load_store(store_copy, FACTORY)
-    assert set(store.pipelines) == {f"test-{k}" for k in
-                                    ("keypoints2d", "vectorfield", "keypoints3d", "densepose",
-                                     "nocs")}
+    assert set(store.pipelines) == {
+        f"test-{k}" for k in ("keypoints2d", "vectorfield", "keypoints3d", "densepose", "nocs")
+    }
     assert store.default_pipeline == "test-keypoints2d"
     assert store.models["det"].version == 1
 

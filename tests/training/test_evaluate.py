@@ -34,9 +34,13 @@ def test_weighted_kabsch_recovers_a_pose() -> None:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     x, y, z, w = q
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     t = np.array([10.0, -20.0, 700.0])
     R_est, t_est = kabsch_w(src, src @ R.T + t, np.ones(9))
     assert np.allclose(R_est, R, atol=1e-9) and np.allclose(t_est, t, atol=1e-6)

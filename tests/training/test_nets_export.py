@@ -14,10 +14,16 @@ from training.train_detector import build_targets  # noqa: E402
 
 
 def _export(model, inputs: dict, outputs: list[str], path) -> None:
-    torch.onnx.export(model, tuple(torch.from_numpy(v) for v in inputs.values()), str(path),
-                      input_names=list(inputs), output_names=outputs,
-                      dynamic_axes={n: {0: "batch"} for n in [*inputs, *outputs]},
-                      opset_version=17, dynamo=False)
+    torch.onnx.export(
+        model,
+        tuple(torch.from_numpy(v) for v in inputs.values()),
+        str(path),
+        input_names=list(inputs),
+        output_names=outputs,
+        dynamic_axes={n: {0: "batch"} for n in [*inputs, *outputs]},
+        opset_version=17,
+        dynamo=False,
+    )
 
 
 @pytest.mark.parametrize("batch", [1, 3])
@@ -32,8 +38,10 @@ def test_pose_models_export_with_dynamic_batch(tmp_path, batch) -> None:
     _export(kp3, {"image": img, "points": pts}, ["keypoints", "confidence"], tmp_path / "kp3.onnx")
     img_b = rng.normal(size=(batch, 3, 32, 32)).astype(np.float32)
     pts_b = rng.normal(0, 0.05, size=(batch, 64, 3)).astype(np.float32)
-    for path, feed, model in ((tmp_path / "kp2.onnx", {"image": img_b}, kp2),
-                              (tmp_path / "kp3.onnx", {"image": img_b, "points": pts_b}, kp3)):
+    for path, feed, model in (
+        (tmp_path / "kp2.onnx", {"image": img_b}, kp2),
+        (tmp_path / "kp3.onnx", {"image": img_b, "points": pts_b}, kp3),
+    ):
         kp, conf = ort.InferenceSession(str(path)).run(None, feed)
         with torch.no_grad():
             ref = model(*(torch.from_numpy(v) for v in feed.values()))
@@ -58,12 +66,14 @@ def test_detector_targets_decode_back_to_the_boxes() -> None:
     det = Detector(width=8)
     boxes = [torch.tensor([[2.0, 10.0, 12.0, 40.0, 30.0]])]  # class 2, xyxy in input pixels
     heat, reg, wt = build_targets(boxes, (64, 96), 8, (0.0, 1e9), 8)
-    raw = torch.cat([torch.logit(torch.from_numpy(heat).clamp(1e-4, 1 - 1e-4)),
-                     torch.from_numpy(reg)], 1)
+    raw = torch.cat(
+        [torch.logit(torch.from_numpy(heat).clamp(1e-4, 1 - 1e-4)), torch.from_numpy(reg)], 1
+    )
     det.forward_raw = lambda x: [raw, torch.full((1, 12, 4, 6), -10.0)]  # type: ignore[method-assign]
     out = det(torch.zeros(1, 3, 64, 96))[0].numpy()
     best = out[4:].max(0).argmax()
     assert out[4:, best].argmax() == 2
     cx, cy, w, h = out[:4, best]
-    assert np.allclose([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], [10, 12, 40, 30],
-                       atol=1e-3)
+    assert np.allclose(
+        [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], [10, 12, 40, 30], atol=1e-3
+    )

@@ -33,8 +33,9 @@ def test_render_matches_cv2_project_points(egl_renderer_factory) -> None:
     rgb, depth_m, inst = r.render([Draw("ape", R, t_m, 1)], Light())
     mask = inst == 1
     assert mask.sum() > 1000
-    uv, _ = cv2.projectPoints(mesh.pts_obj_mm.astype(np.float64), cv2.Rodrigues(R)[0],
-                              t_m * 1000, K, None)
+    uv, _ = cv2.projectPoints(
+        mesh.pts_obj_mm.astype(np.float64), cv2.Rodrigues(R)[0], t_m * 1000, K, None
+    )
     uv = uv.reshape(-1, 2)
     ys, xs = np.nonzero(mask)
     # the silhouette's extent equals the projected vertices' extent to about a pixel
