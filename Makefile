@@ -42,6 +42,11 @@ bench-geometry: $(VENV)/.installed-test
 bench: $(VENV)/.installed-bench
 	$(BIN)/python benchmarks/perf_report.py --store $(STORE) $(BENCH_ARGS)
 
+# regenerate the synthetic data, train, export and evaluate the bundled models (about 2.5 hours
+# on 2 CPU cores; resumable: run it again after an interruption); see training/README.md
+models: | $(BIN)/python
+	PY=$(BIN)/python bash training/make_models.sh
+
 # a bounded soak at about 70% of saturation (default 10 minutes; SOAK_ARGS="--duration 60s")
 soak: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/soak.py $(SOAK_ARGS)

@@ -117,7 +117,7 @@ class Runtime:
             for size in range(1, self.batch_configs[name].max_batch_size + 1):
                 results = self.workers[name].run_now([job] * size)
                 errors = [r for r in results if isinstance(r, Exception)]
-                if errors and not isinstance(batcher, DetectorBatch):
+                if errors:
                     raise errors[0]
 
     async def start(self) -> None:

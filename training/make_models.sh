@@ -6,7 +6,8 @@
 #
 # Two rounds, as the bundled models were made: round 1 on `train` (3000 frames, sparse clutter,
 # seed 0), round 2 resumes on `train` + `train_dense` (700 frames, dense clutter with mutual
-# occlusion, seed 2). Evaluation on `test` (500 frames, sparse clutter, seed 1).
+# occlusion, seed 2). Evaluation on `test` (500 frames, sparse clutter, seed 1) and `test_dense`
+# (200 frames, dense clutter, seed 5).
 # Training resumes from training/checkpoints/ (gitignored), so a run cut short continues where it
 # stopped when started again; data generation is skipped when the split is complete.
 # Round 1 runs a fixed number of epochs per model (cosine learning rate over them); round 2 runs
@@ -23,6 +24,7 @@ DATA=${DATA:-training/data/lmo_syn}
 TRAIN_FRAMES=${TRAIN_FRAMES:-3000}
 DENSE_FRAMES=${DENSE_FRAMES:-700}
 TEST_FRAMES=${TEST_FRAMES:-500}
+DENSE_TEST_FRAMES=${DENSE_TEST_FRAMES:-200}
 R1_DET=${R1_DET:-14}; R1_KP2D=${R1_KP2D:-9}; R1_KP3D=${R1_KP3D:-8}
 R2_MINUTES=${R2_MINUTES:-61}
 WORKERS=${WORKERS:-2}
@@ -48,6 +50,7 @@ gen() {  # split frames seed clutter
 gen train "$TRAIN_FRAMES" 0 sparse
 gen train_dense "$DENSE_FRAMES" 2 dense
 gen test "$TEST_FRAMES" 1 sparse
+gen test_dense "$DENSE_TEST_FRAMES" 5 dense
 
 mkdir -p training/logs
 train_round() {  # round, then the training options, then the splits
@@ -79,5 +82,7 @@ fi
 "$PY" -m training.export --store model_store
 "$PY" -m training.build_store --store model_store
 "$PY" -m training.evaluate --data "$DATA" --split test --frames "$TEST_FRAMES" --store model_store
+"$PY" -m training.evaluate --data "$DATA" --split test_dense --frames "$DENSE_TEST_FRAMES" \
+  --store model_store --out training/checkpoints/eval_dense.json
 "$PY" -m training.model_cards --store model_store
 "$PY" -m training.make_examples --out examples --seed 3

@@ -59,7 +59,8 @@ def train_commands(name: str) -> str:
             "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`")
 
 
-def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
+def card(name: str, rec: dict, ev: dict | None, data_note: str,
+         ev_dense: dict | None = None) -> str:
     ms = rec["ort_ms"]
     lines = [
         f"# {name}", "",
@@ -109,6 +110,12 @@ def card(name: str, rec: dict, ev: dict | None, data_note: str) -> str:
                   f"({ev.get('wall_s', 0) / 60:.0f} min).", "",
                   "These are figures on held-out synthetic frames from the same generator, not "
                   "on real LM-O photographs; expect lower accuracy on real images (domain gap)."]
+    if ev_dense is not None:
+        lines += ["", "### Dense clutter (more occlusion)", "",
+                  "The same on split `test_dense` (`--clutter dense`, seed 5): objects touching "
+                  "and occluding each other, closer to LM-O's clutter.", "",
+                  markdown(ev_dense), "",
+                  f"Command: `{ev_dense.get('command', 'python -m training.evaluate')}`."]
     return "\n".join(lines) + "\n"
 
 
@@ -119,15 +126,18 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data-note", default=(
         "round 1: split `train`, 3000 frames, `--clutter sparse`, seed 0; round 2: `train` + "
         "`train_dense`, 700 frames, `--clutter dense`, seed 2; in all"))
+    ap.add_argument("--eval-dense", default=str(CKPT_DIR / "eval_dense.json"))
     a = ap.parse_args(argv)
     ev = json.loads(Path(a.eval).read_text()) if Path(a.eval).exists() else None
+    ev_dense = (json.loads(Path(a.eval_dense).read_text())
+                if Path(a.eval_dense).exists() else None)
     for name in ARCH:
         rec_path = CKPT_DIR / f"{name}.export.json"
         if not rec_path.exists():
             continue
         rec = json.loads(rec_path.read_text())
         out = Path(a.store) / "models" / name / "MODEL_CARD.md"
-        out.write_text(card(name, rec, ev, a.data_note))
+        out.write_text(card(name, rec, ev, a.data_note, ev_dense))
         print(out)
 
 

@@ -19,7 +19,13 @@ from fastapi import Request
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
-from service.errors import CameraError, ImageDecodeError, InputError, UnsupportedMediaType
+from service.errors import (
+    CameraError,
+    ImageDecodeError,
+    InputError,
+    SextantError,
+    UnsupportedMediaType,
+)
 from service.io.camera import Camera, parse_camera
 from service.io.fetch import UrlFetcher
 from service.io.images import decode_depth, decode_rgb
@@ -50,13 +56,18 @@ class DecodedPose:
     decode_ms: float
 
 
-def _options(values: dict[str, Any], *, field_prefix: str = "") -> PoseOptions:
+def _input_error(exc: ValidationError) -> InputError:
+    """The first validation error, as an input error naming its field."""
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "body"
+    return InputError(f"{loc}: {err['msg']}", field=loc)
+
+
+def _options(values: dict[str, Any]) -> PoseOptions:
     try:
         return PoseOptions.model_validate(values)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        raise InputError(f"{field_prefix}{loc}: {err['msg']}", field=loc) from None
+        raise _input_error(exc) from None
 
 
 def _split_objects(value: str) -> list[str]:
@@ -78,7 +89,7 @@ async def _read_multipart(request: Request, settings: Settings) -> RawPose:
         form = await request.form(
             max_files=4, max_fields=32, max_part_size=settings.limits.max_request_bytes
         )
-    except InputError:
+    except SextantError:  # the body cap, raised while streaming
         raise
     except Exception as exc:
         raise InputError(f"unreadable multipart body ({exc})", field="body") from None
@@ -143,9 +154,7 @@ async def _read_json(request: Request, fetcher: UrlFetcher) -> RawPose:
     try:
         req = PoseRequestJSON.model_validate(raw)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"]) or "body"
-        raise InputError(f"{loc}: {err['msg']}", field=loc) from None
+        raise _input_error(exc) from None
 
     async def source(name: str, required: bool) -> bytes | None:
         url, b64 = getattr(req, f"{name}_url"), getattr(req, f"{name}_base64")

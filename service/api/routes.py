@@ -124,10 +124,7 @@ async def _run_pose(request: Request) -> tuple[DecodedPose, PosePipeline, Pipeli
     if not rt.ready:
         raise Overloaded("the models are still warming up", retry_after_s=2)
     raw = await read_pose_request(request, settings, request.app.state.fetcher)
-    try:
-        pipeline = rt.pipeline(raw.options.pipeline)
-    except UnknownPipeline:
-        raise
+    pipeline = rt.pipeline(raw.options.pipeline)
     opts = raw.options
     timeout_ms = opts.timeout_ms or settings.limits.default_timeout_ms
     if timeout_ms > settings.limits.max_timeout_ms:

@@ -80,9 +80,12 @@ def load_model(folder: Path, session_factory: SessionFactory) -> LoadedModel:
     return LoadedModel(manifest=manifest, version=version, path=model_path, session=session)
 
 
-def _check_pipeline(p: PipelineManifest, path: Path, store: dict[str, object]) -> None:
-    models: dict[str, LoadedModel] = store["models"]  # type: ignore[assignment]
-    object_sets: dict[str, ObjectSet] = store["object_sets"]  # type: ignore[assignment]
+def _check_pipeline(
+    p: PipelineManifest,
+    path: Path,
+    models: dict[str, LoadedModel],
+    object_sets: dict[str, ObjectSet],
+) -> None:
     for field, want_role in (("detector", "detector"), ("pose_model", "pose")):
         name = getattr(p, field)
         if name not in models:
@@ -130,7 +133,6 @@ def load_store(
         f.name: load_object_set(f) for f in sorted((root / "objects").glob("*/")) if f.is_dir()
     }
     pipelines: dict[str, PipelineManifest] = {}
-    parts: dict[str, object] = {"models": models, "object_sets": object_sets}
     for path in sorted((root / "pipelines").glob("*.json")):
         p = read_manifest(path, PipelineManifest)
         if p.name != path.stem:
@@ -139,7 +141,7 @@ def load_store(
                 path=str(path),
                 field="name",
             )
-        _check_pipeline(p, path, parts)
+        _check_pipeline(p, path, models, object_sets)
         pipelines[p.name] = p
     if not pipelines:
         raise StoreError(f"{root}: no pipelines in {root / 'pipelines'}")
