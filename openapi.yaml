@@ -758,7 +758,9 @@ components:
         objects:
           anyOf:
           - items:
-              type: string
+              anyOf:
+              - type: integer
+              - type: string
             type: array
           - type: 'null'
           default: null

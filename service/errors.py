@@ -10,7 +10,8 @@ Domain code raises these; only ``service.api.problems`` turns them into HTTP
     │   ├── DepthError                 400  depth missing, wrong dtype or size
     │   ├── UnsupportedMediaType       415  a content type the API does not take
     │   ├── PayloadTooLarge            413  body or image over a configured limit
-    │   └── UnknownPipeline            404  no pipeline of that name
+    │   ├── UnknownPipeline            404  no pipeline of that name
+    │   └── ValidationFailed           422  a field breaks the request schema
     ├── FetchError                     400  a URL input could not be fetched
     │   ├── ForbiddenURL               400  scheme or address refused
     │   └── FetchTimeout               504  the remote host was too slow
@@ -68,6 +69,10 @@ class PayloadTooLarge(InputError):
 
 class UnknownPipeline(InputError):
     title = "Unknown pipeline"
+
+
+class ValidationFailed(InputError):
+    title = "Validation failed"
 
 
 class FetchError(SextantError):

@@ -98,6 +98,7 @@ class Runtime:
                 self.workers[p.pose_model],
             )
         self._warm = False
+        self._warmup: asyncio.Task[None] | None = None
         self.warmup_s = 0.0
 
     def pipeline(self, name: str | None) -> PosePipeline:
@@ -120,12 +121,28 @@ class Runtime:
                 if errors:
                     raise errors[0]
 
-    async def start(self) -> None:
+    async def start(self, *, wait: bool = True) -> None:
+        """Start the workers and warm the models up; with ``wait=False`` the warm-up runs in
+        the background (the server answers ``/readyz`` with 503 meanwhile)."""
         for w in self.workers.values():
             await w.start()
+        self._warmup = asyncio.create_task(self._warm_up(), name="warm-up")
+        if wait:
+            await self.wait_ready()
+
+    async def wait_ready(self) -> None:
+        """Until the warm-up is over; raises what made it fail."""
+        if self._warmup is not None:
+            await asyncio.shield(self._warmup)
+
+    async def _warm_up(self) -> None:
         t0 = time.monotonic()
-        if self.settings.batching.warmup:
-            await asyncio.to_thread(self.warm_up)
+        try:
+            if self.settings.batching.warmup:
+                await asyncio.to_thread(self.warm_up)
+        except Exception:
+            log.exception("warm-up failed: the service stays not ready")
+            raise
         self.warmup_s = time.monotonic() - t0
         self._warm = True
         log.info("models warmed up in %.2f s", self.warmup_s)
@@ -137,5 +154,7 @@ class Runtime:
 
     async def stop(self) -> None:
         self._warm = False
+        if self._warmup is not None and not self._warmup.done():
+            self._warmup.cancel()
         for w in self.workers.values():
             await w.stop()

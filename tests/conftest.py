@@ -29,6 +29,7 @@ def make_settings(store: Path, **overrides: Any) -> Settings:
 @asynccontextmanager
 async def running_client(app: Any) -> AsyncIterator[httpx.AsyncClient]:
     async with app.router.lifespan_context(app):
+        await app.state.runtime.wait_ready()
         transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
         async with httpx.AsyncClient(transport=transport, base_url="http://sextant.test") as c:
             yield c

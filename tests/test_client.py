@@ -29,6 +29,7 @@ from tests.support.stores import Scenario
 async def aclient(scenario: Scenario) -> AsyncIterator[AsyncSextantClient]:
     app = create_app(make_settings(scenario.store))
     async with app.router.lifespan_context(app):
+        await app.state.runtime.wait_ready()
         transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
         async with AsyncSextantClient("http://sextant.test", transport=transport) as c:
             yield c

@@ -124,7 +124,7 @@ def create_app(
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        await rt.start()
+        await rt.start(wait=False)  # /readyz says 503 until the warm-up is over
         try:
             yield
         finally:

@@ -92,13 +92,23 @@ class RequestIdMiddleware:
         scope.setdefault("state", {})["request_id"] = rid
         token = request_id_var.set(rid)
 
+        started = False
+
         async def send_with_id(message: Message) -> None:
+            nonlocal started
             if message["type"] == "http.response.start":
+                started = True
                 message.setdefault("headers", []).append((b"x-request-id", rid.encode()))
             await send(message)
 
         try:
             await self.app(scope, receive, send_with_id)
+        except Exception as exc:
+            if started:
+                raise
+            # answered here rather than by Starlette's outer error middleware, so that the
+            # 500 carries the request id like every other response
+            await problem_for(exc)(scope, receive, send_with_id)
         finally:
             request_id_var.reset(token)
 

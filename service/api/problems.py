@@ -27,6 +27,7 @@ STATUS_BY_ERROR: dict[type[Exception], tuple[int, str]] = {
     e.UnsupportedMediaType: (415, "unsupported-media-type"),
     e.PayloadTooLarge: (413, "payload-too-large"),
     e.UnknownPipeline: (404, "unknown-pipeline"),
+    e.ValidationFailed: (422, "validation"),
     e.InputError: (400, "invalid-input"),
     e.ForbiddenURL: (400, "url-refused"),
     e.FetchTimeout: (504, "url-fetch-timeout"),

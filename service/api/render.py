@@ -24,26 +24,35 @@ _PALETTE = [
 ]
 
 
-def draw_poses(rgb: np.ndarray, poses: list[PoseEstimate], K: np.ndarray) -> np.ndarray:
-    """(H, W, 3) uint8 RGB -> a copy with each pose drawn."""
+def draw_poses(
+    rgb: np.ndarray,
+    poses: list[PoseEstimate],
+    K: np.ndarray,
+    box_sizes_mm: dict[int, float] | None = None,
+) -> np.ndarray:
+    """(H, W, 3) uint8 RGB -> a copy with each pose drawn.
+
+    ``box_sizes_mm``: smallest box side per object id, for the length of the drawn axes.
+    """
+    box_sizes_mm = box_sizes_mm or {}
     out = np.ascontiguousarray(rgb.copy())
     h, w = out.shape[:2]
     thick = max(1, round(min(h, w) / 320))
     for pose in poses:
         colour = _PALETTE[pose.object_id % len(_PALETTE)]
-        pts = np.round(pose.cuboid_px).astype(np.int64)
-        if not np.all(np.abs(pts) < 10 * max(h, w)):
+        limit = 10 * max(h, w)
+        if not np.all(np.isfinite(pose.cuboid_px)) or np.abs(pose.cuboid_px).max() >= limit:
             continue
+        pts = np.round(pose.cuboid_px).astype(np.int64)
         for a, b in _EDGES:
             cv2.line(
                 out, tuple(map(int, pts[a])), tuple(map(int, pts[b])), colour, thick, cv2.LINE_AA
             )
         t_mm = pose.t_cam_from_obj_m * 1000.0
-        axis_mm = 0.5 * float(np.linalg.norm(pose.cuboid_px[0] - pose.cuboid_px[7])) or 50.0
-        axis_len = max(20.0, min(100.0, axis_mm))
+        axis_len = 0.5 * min(box_sizes_mm.get(pose.object_id, 100.0), 200.0)
         axes = np.array([[0, 0, 0], [axis_len, 0, 0], [0, axis_len, 0], [0, 0, axis_len]], float)
         uv = project_points(axes, pose.R_cam_from_obj, t_mm, K)
-        if np.all(np.isfinite(uv)) and np.all(np.abs(uv) < 10 * max(h, w)):
+        if np.all(np.isfinite(uv)) and np.abs(uv).max() < limit:
             o = tuple(int(v) for v in np.round(uv[0]))
             for i, c in ((1, (255, 0, 0)), (2, (0, 255, 0)), (3, (0, 0, 255))):
                 cv2.line(out, o, tuple(int(v) for v in np.round(uv[i])), c, thick + 1, cv2.LINE_AA)

@@ -25,6 +25,7 @@ from service.errors import (
     InputError,
     SextantError,
     UnsupportedMediaType,
+    ValidationFailed,
 )
 from service.io.camera import Camera, parse_camera
 from service.io.fetch import UrlFetcher
@@ -56,11 +57,11 @@ class DecodedPose:
     decode_ms: float
 
 
-def _input_error(exc: ValidationError) -> InputError:
-    """The first validation error, as an input error naming its field."""
+def _input_error(exc: ValidationError) -> ValidationFailed:
+    """The first validation error, as a 422 naming its field."""
     err = exc.errors()[0]
     loc = ".".join(str(p) for p in err["loc"]) or "body"
-    return InputError(f"{loc}: {err['msg']}", field=loc)
+    return ValidationFailed(f"{loc}: {err['msg']}", field=loc)
 
 
 def _options(values: dict[str, Any]) -> PoseOptions:
@@ -96,7 +97,7 @@ async def _read_multipart(request: Request, settings: Settings) -> RawPose:
     try:
         unknown = sorted(set(form.keys()) - _MULTIPART_FIELDS)
         if unknown:
-            raise InputError(f"unknown form field(s): {', '.join(unknown)}", field=unknown[0])
+            raise ValidationFailed(f"unknown form field(s): {', '.join(unknown)}", field=unknown[0])
         files: dict[str, bytes] = {}
         for name in ("rgb", "depth"):
             part = form.get(name)

@@ -141,7 +141,7 @@ async def _run_pose(request: Request) -> tuple[DecodedPose, PosePipeline, Pipeli
     objects = None
     if opts.objects:
         try:
-            objects = frozenset(pipeline.objects.resolve(opts.objects))
+            objects = frozenset(pipeline.objects.resolve([str(o) for o in opts.objects]))
         except ValueError as exc:
             raise InputError(f"objects: {exc}", field="objects") from None
     decoded = await asyncio.to_thread(decode_pose, raw, settings)
@@ -234,9 +234,13 @@ async def estimate_pose(request: Request) -> PoseResponse:
     tags=["pose"],
 )
 async def render_pose(request: Request) -> Response:
-    decoded, _, result, _ = await _run_pose(request)
+    decoded, pipeline, result, _ = await _run_pose(request)
+    sizes = {
+        o.id: min(o.box_mm["size_x"], o.box_mm["size_y"], o.box_mm["size_z"])
+        for o in pipeline.objects.objects.values()
+    }
     png = await asyncio.to_thread(
-        lambda: encode_png(draw_poses(decoded.rgb, result.poses, decoded.camera.K()))
+        lambda: encode_png(draw_poses(decoded.rgb, result.poses, decoded.camera.K(), sizes))
     )
     return Response(content=png, media_type="image/png")
 

@@ -29,7 +29,7 @@ class PoseOptions(BaseModel):
     pipeline: str | None = Field(
         default=None, description="pipeline name; default pipeline if unset"
     )
-    objects: list[str] | None = Field(
+    objects: list[int | str] | None = Field(
         default=None, description="object ids or names to keep (all if unset)"
     )
     min_confidence: float = Field(default=0.0, ge=0.0, le=1.0)

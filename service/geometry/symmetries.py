@@ -89,7 +89,7 @@ def _continuous(model_info: Mapping[str, Any], max_sym_disc_step: float) -> list
             ) from exc
         steps = int(math.ceil(math.pi / max_sym_disc_step))
         step_rad = 2.0 * math.pi / steps
-        for k in range(steps):
+        for k in range(1, steps):  # BOP leaves out the 0 angle; the identity is added once
             R = rotation_about_axis(k * step_rad, axis)
             out.append((R, offset - R @ offset))
     return out
@@ -108,9 +108,10 @@ def symmetry_transformations(
             continuous rotations, as a fraction of the diameter (BOP: 0.01).
 
     Returns:
-        list of ``(R_sym (3, 3), t_sym_mm (3,))`` float64 pairs in the object frame; the first is
-        the identity when there is no continuous symmetry (otherwise the first is the 0-angle
-        continuous rotation, which is also the identity).
+        list of ``(R_sym (3, 3), t_sym_mm (3,))`` float64 pairs in the object frame, the
+        identity first. With continuous symmetries, as in BOP, the rest are each continuous step
+        (angles ``k * 2 pi / ceil(pi / step)``, ``k >= 1``) composed with the identity and with
+        each discrete symmetry; a discrete symmetry alone is then not listed separately.
 
     Source: ``bop_toolkit_lib.misc.get_symmetry_transformations``.
     """
@@ -120,8 +121,8 @@ def symmetry_transformations(
     continuous = _continuous(model_info, max_sym_disc_step)
     if not continuous:
         return discrete
-    out: list[SymmetryTransform] = []
-    for R_d, t_d in discrete:
+    out: list[SymmetryTransform] = [(np.eye(3), np.zeros(3))]
+    for R_d, t_d in discrete:  # the identity first, then each discrete symmetry
         for R_c, t_c in continuous:
             out.append((R_c @ R_d, R_c @ t_d + t_c))
     return out

@@ -28,7 +28,8 @@ def nms_classwise(
     if len(scores) == 0:
         return np.zeros(0, dtype=np.int64)
     # shifting each class far apart makes one pass class-wise
-    shift = (class_idx.astype(np.float64) * (boxes_xyxy.max() + 1.0))[:, None]
+    span = float(boxes_xyxy.max() - boxes_xyxy.min()) + 1.0
+    shift = (class_idx.astype(np.float64) * span)[:, None]
     b = boxes_xyxy + shift
     area = np.clip(b[:, 2] - b[:, 0], 0, None) * np.clip(b[:, 3] - b[:, 1], 0, None)
     order = np.argsort(-scores, kind="stable")
@@ -61,7 +62,7 @@ def decode_yolov8(
             f"detector output must be [4+{num_classes}, A] per image, got {list(raw.shape)}"
         )
     raw = raw.astype(np.float64, copy=False)
-    cls_scores = raw[4:]
+    cls_scores = np.clip(raw[4:], 0.0, 1.0)  # the contract says 0..1; NaN stays NaN
     best = cls_scores.argmax(axis=0)
     score = cls_scores[best, np.arange(raw.shape[1])]
     keep = np.flatnonzero(np.isfinite(score) & (score >= score_threshold))
@@ -89,7 +90,7 @@ def decode_end2end(
             f"{list(scores.shape)}"
         )
     labels = labels.reshape(-1).astype(np.int64)
-    s = scores.astype(np.float64)
+    s = np.clip(scores.astype(np.float64), 0.0, 1.0)
     b = boxes.astype(np.float64)
     ok = (
         np.isfinite(s)

@@ -197,7 +197,7 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
     fx, fy, cx, cy = ctx.K[0, 0], ctx.K[1, 1], ctx.K[0, 2], ctx.K[1, 2]
     z = z_mm[ok]
     dst_mm = np.stack([(u[ok] - cx) * z / fx, (v[ok] - cy) * z / fy, z], axis=1)
-    src_nocs = nocs[:, rows[ok], cols[ok]].T - 0.5  # centred, unit box diagonal
+    src_nocs = nocs[:, rows[ok], cols[ok]].T - 0.5  # box centre at 0, unit box diagonal
     fit = fit_rigid_ransac(
         src_nocs,
         dst_mm,
@@ -206,13 +206,18 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
         with_scale=True,
     )
     inl = fit.inlier_mask
+    # the fit maps NOCS (origin at the box centre) to the camera; the pose is the object frame's
+    lo = np.array([ctx.obj.box_mm[k] for k in ("min_x", "min_y", "min_z")])
+    size = np.array([ctx.obj.box_mm[k] for k in ("size_x", "size_y", "size_z")])
+    centre_nocs = (lo + size / 2.0) / float(np.linalg.norm(size))
+    t_mm = fit.t - fit.scale * (fit.R @ centre_nocs)
     # NOCS (Wang et al. 2019): the box is symmetric about the NOCS centre
     extent = 2.0 * np.abs(src_nocs[inl]).max(axis=0)
     size_m = tuple(float(x) for x in extent * fit.scale / 1000.0)
     confidence = float(mask_p[rows[ok], cols[ok]].mean()) * fit.num_inliers / len(z)
     return Solution(
         fit.R,
-        fit.t,
+        t_mm,
         _clip01(confidence),
         "umeyama_ransac",
         fit.num_inliers,

@@ -35,7 +35,7 @@ def letterbox_params(image_hw: tuple[int, int], input_hw: tuple[int, int]) -> Le
     h, w = image_hw
     in_h, in_w = input_hw
     scale = min(in_h / h, in_w / w)
-    new_w, new_h = round(w * scale), round(h * scale)
+    new_w, new_h = max(1, round(w * scale)), max(1, round(h * scale))
     return Letterbox(
         scale=scale, pad_x=float((in_w - new_w) // 2), pad_y=float((in_h - new_h) // 2)
     )
@@ -65,8 +65,8 @@ def letterbox_image(
     """Resize keeping aspect and pad with grey to ``input_hw``; returns (H_in, W_in, 3) uint8."""
     lb = letterbox_params(rgb_hwc_u8.shape[:2], input_hw)
     in_h, in_w = input_hw
-    new_w = round(rgb_hwc_u8.shape[1] * lb.scale)
-    new_h = round(rgb_hwc_u8.shape[0] * lb.scale)
+    new_w = max(1, round(rgb_hwc_u8.shape[1] * lb.scale))
+    new_h = max(1, round(rgb_hwc_u8.shape[0] * lb.scale))
     out = np.full((in_h, in_w, 3), LETTERBOX_FILL, dtype=np.uint8)
     resized = cv2.resize(rgb_hwc_u8, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
     px, py = int(lb.pad_x), int(lb.pad_y)

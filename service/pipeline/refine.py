@@ -20,21 +20,38 @@ class Refined:
     fitness: float
 
 
-def camera_facing_points(
-    pts_obj_mm: np.ndarray, R_cam_from_obj: np.ndarray, t_cam_from_obj_mm: np.ndarray
+def visible_points(
+    pts_obj_mm: np.ndarray,
+    R_cam_from_obj: np.ndarray,
+    t_cam_from_obj_mm: np.ndarray,
+    K: np.ndarray,
+    *,
+    points_per_cell: float = 12.0,
+    tolerance_mm: float = 3.0,
 ) -> np.ndarray:
-    """The half of the point sample nearer the camera than the object centre, in the object frame.
+    """The points of the sample the camera sees at this pose, in the object frame.
 
-    Depth only sees the front of the object; matching the back side too would pull the model
-    towards the camera. Splitting at the centre along the viewing ray is a cheap stand-in for a
-    visibility test, good for the compact objects this serves.
+    Depth shows only the front surface; matching hidden points too would pull the model off.
+    A z-buffer keeps each point within ``tolerance_mm`` of the nearest point in its grid cell;
+    cells are sized to hold about ``points_per_cell`` points, since a sparse sample leaves hidden
+    points alone in small cells. ``pts_obj_mm`` (P, 3), ``K`` (3, 3); returns (V, 3).
     """
-    centre_obj = pts_obj_mm.mean(axis=0)
-    centre_cam = R_cam_from_obj @ centre_obj + t_cam_from_obj_mm
-    ray = centre_cam / max(np.linalg.norm(centre_cam), 1e-9)
     pts_cam = pts_obj_mm @ R_cam_from_obj.T + t_cam_from_obj_mm
-    front = (pts_cam - centre_cam) @ ray <= 0.0
-    return pts_obj_mm[front] if front.sum() >= 3 else pts_obj_mm
+    z = pts_cam[:, 2]
+    front = z > 1e-6
+    if front.sum() < 3:
+        return pts_obj_mm
+    uv = pts_cam[front, :2] / z[front, None] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
+    extent = uv.max(axis=0) - uv.min(axis=0)
+    cell_px = max(1.0, float(np.sqrt(max(extent[0] * extent[1], 1.0) * points_per_cell / len(uv))))
+    cells = np.floor(uv / cell_px).astype(np.int64)
+    cells -= cells.min(axis=0)
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]
+    nearest = np.full(int(key.max()) + 1, np.inf)
+    np.minimum.at(nearest, key, z[front])
+    seen = np.zeros(len(pts_obj_mm), dtype=bool)
+    seen[np.flatnonzero(front)] = z[front] <= nearest[key] + tolerance_mm
+    return pts_obj_mm[seen] if seen.sum() >= 3 else pts_obj_mm
 
 
 def refine_with_depth(
@@ -42,6 +59,7 @@ def refine_with_depth(
     pts_observed_mm: np.ndarray,
     R_cam_from_obj: np.ndarray,
     t_cam_from_obj_mm: np.ndarray,
+    K: np.ndarray,
     *,
     max_distance_mm: float,
     iterations: int,
@@ -52,7 +70,7 @@ def refine_with_depth(
             f"got {len(pts_observed_mm)}",
             field="depth",
         )
-    model = camera_facing_points(pts_obj_mm, R_cam_from_obj, t_cam_from_obj_mm)
+    model = visible_points(pts_obj_mm, R_cam_from_obj, t_cam_from_obj_mm, K)
     res = refine_icp(
         model,
         pts_observed_mm,

@@ -204,6 +204,7 @@ class PosePipeline:
                         crop.observed_mm,
                         R,
                         t_mm,
+                        q.K,
                         max_distance_mm=self.manifest.solver.icp_max_distance_mm,
                         iterations=self.manifest.solver.icp_iterations,
                     )
@@ -219,7 +220,11 @@ class PosePipeline:
             confidence = crop.score * sol.confidence
             if confidence < q.min_confidence:
                 continue
-            poses.append(self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K))
+            pose = self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K)
+            if not np.all(np.isfinite(pose.cuboid_px)):  # part of the box behind the camera
+                log.debug("dropped a pose of object %d behind the camera", crop.object_id)
+                continue
+            poses.append(pose)
         return poses, solve_s * 1000.0, refine_s * 1000.0
 
     def _estimate(

@@ -101,12 +101,11 @@ def check_contract(m: ModelManifest, *, path: str) -> None:
             path=path,
             field="preprocess.num_points",
         )
-    if (
-        m.kind in ("vectorfield", "nocs")
-        and m.preprocess.input_size[0] != m.preprocess.input_size[1]
-    ):
+    if m.role == "pose" and m.preprocess.input_size[0] != m.preprocess.input_size[1]:
         raise ManifestError(
-            f"kind {m.kind} needs a square input", path=path, field="preprocess.input_size"
+            "pose models take square crops: input_size must be [S, S]",
+            path=path,
+            field="preprocess.input_size",
         )
 
 

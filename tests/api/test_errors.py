@@ -140,8 +140,7 @@ async def test_invalid_options(
     client: httpx.AsyncClient, scenario: Scenario, fields: Mapping[str, str], field: str
 ) -> None:
     r = await client.post("/v1/pose", **form(scenario, **fields))
-    assert 400 <= r.status_code < 500
-    assert_problem(r, r.status_code, field)
+    assert_problem(r, 422, field)
 
 
 async def test_json_validation_errors(client: httpx.AsyncClient, scenario: Scenario) -> None:
@@ -260,3 +259,45 @@ async def test_a_streamed_body_over_the_cap_is_413(client_for, scenario: Scenari
     async with client_for(limits={"max_request_bytes": 8192}) as c:
         r = await c.post("/v1/pose", content=chunks(), headers={"content-type": "application/json"})
         assert_problem(r, 413, "body")
+
+
+async def test_an_unexpected_bug_is_a_500_problem_with_the_request_id(
+    scenario: Scenario,
+) -> None:
+    app = create_app(make_settings(scenario.store))
+
+    def broken_solve(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    app.state.runtime.pipelines["test-keypoints2d"].solve_all = broken_solve
+    async with running_client(app) as c:
+        r = await c.post("/v1/pose", **form(scenario), headers={"X-Request-ID": "req-42"})
+    body = assert_problem(r, 500)
+    assert r.headers["x-request-id"] == "req-42" and "a bug" not in body["detail"]
+
+
+@pytest.mark.parametrize("shape", [(2, 4000), (4000, 2)])
+async def test_extreme_aspect_ratios_are_not_500(
+    client: httpx.AsyncClient, scenario: Scenario, shape: tuple[int, int]
+) -> None:
+    png = cv2.imencode(".png", np.zeros((*shape, 3), np.uint8))[1].tobytes()
+    camera = {"fx": 500.0, "fy": 500.0, "cx": shape[1] / 2, "cy": shape[0] / 2}
+    r = await client.post("/v1/pose", **form(scenario, rgb=png, camera=camera))
+    assert r.status_code == 200, r.text
+
+
+async def test_json_objects_take_ids_and_names(
+    client: httpx.AsyncClient, scenario: Scenario
+) -> None:
+    import base64
+
+    for objects in ([7], ["widget"], [7, "widget"]):
+        r = await client.post(
+            "/v1/pose",
+            json={
+                "rgb_base64": base64.b64encode(scenario.rgb_png).decode(),
+                "camera": scenario.camera,
+                "objects": objects,
+            },
+        )
+        assert r.status_code == 200 and len(r.json()["poses"]) == 1, r.text

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import asyncio
 import json
+import threading
 from pathlib import Path
 
 import httpx
 import yaml
 
 from service.api.app import create_app, openapi_spec
+from service.store.loader import onnx_session_factory
 from tests.conftest import make_settings
 from tests.support.stores import Scenario
 
@@ -42,15 +44,35 @@ async def test_models_lists_pipelines_models_and_objects(client: httpx.AsyncClie
     ]
 
 
-async def test_health_and_readiness(scenario: Scenario) -> None:
-    app = create_app(make_settings(scenario.store))
+async def test_health_and_readiness_during_warm_up(scenario: Scenario) -> None:
+    gate = threading.Event()
+    real = onnx_session_factory(1, 1)
+
+    class Gated:  # a model whose first calls (the warm-up) wait for the gate
+        def __init__(self, path):
+            self.inner = real(path)
+            self.inputs, self.outputs = self.inner.inputs, self.inner.outputs
+
+        def run(self, feeds):
+            gate.wait(10)
+            return self.inner.run(feeds)
+
+    app = create_app(make_settings(scenario.store), session_factory=Gated)
     transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url="http://t") as c:
+    client = httpx.AsyncClient(transport=transport, base_url="http://t")
+    async with client as c, app.router.lifespan_context(app):  # up, warming up
         assert (await c.get("/healthz")).status_code == 200
-        r = await c.get("/readyz")  # lifespan not run: nothing warmed up
+        r = await c.get("/readyz")
         assert r.status_code == 503 and "retry-after" in r.headers
-        async with app.router.lifespan_context(app):
-            assert (await c.get("/readyz")).json() == {"status": "ready"}
+        r = await c.post(
+            "/v1/pose",
+            files={"rgb": ("a.png", scenario.rgb_png, "image/png")},
+            data={"camera": json.dumps(scenario.camera)},
+        )
+        assert r.status_code == 503 and "retry-after" in r.headers
+        gate.set()
+        await app.state.runtime.wait_ready()
+        assert (await c.get("/readyz")).json() == {"status": "ready"}
 
 
 async def test_metrics_after_a_request(client: httpx.AsyncClient, scenario: Scenario) -> None:

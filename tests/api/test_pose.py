@@ -10,7 +10,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.support.stores import KINDS, Scenario
+from tests.support.stores import KINDS, Scenario, object_depth_png
 
 ROT_TOL_DEG = 0.5
 T_TOL_MM = 1.0
@@ -88,18 +88,25 @@ async def test_depth_as_npy_in_metres(client: httpx.AsyncClient, scenario: Scena
     req["files"]["depth"] = ("depth.npy", buf.getvalue(), "application/octet-stream")
     r = await client.post("/v1/pose", **req)
     assert r.status_code == 200, r.text
+    t_mm = np.array(r.json()["poses"][0]["translation_m"]) * 1000.0
+    assert np.linalg.norm(t_mm - scenario.t_cam_from_obj_mm) < T_TOL_MM  # metres became mm
 
 
 async def test_icp_refinement_keeps_a_correct_pose(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
-    r = await client.post(
-        "/v1/pose", **multipart(scenario, depth=True, pipeline="test-keypoints2d", refine="icp")
-    )
+    req = multipart(scenario, depth=False, pipeline="test-keypoints2d", refine="icp")
+    req["files"]["depth"] = ("depth.png", object_depth_png(), "image/png")  # the object itself
+    r = await client.post("/v1/pose", **req)
     assert r.status_code == 200, r.text
     pose = r.json()["poses"][0]
-    assert pose["solver"]["refined"] in (True, False)
-    assert r.json()["timings_ms"]["refine"] >= 0.0
+    assert pose["solver"]["refined"] is True and pose["solver"]["method"].endswith("+icp")
+    assert pose["solver"]["fit_rmse_mm"] < 3.0  # depth in whole mm, 2000 model points
+    assert r.json()["timings_ms"]["refine"] > 0.0
+    R = np.array(pose["rotation"])
+    t_mm = np.array(pose["translation_m"]) * 1000.0
+    assert rotation_error_deg(R, scenario.R_cam_from_obj) < 1.0
+    assert np.linalg.norm(t_mm - scenario.t_cam_from_obj_mm) < 2.0
 
 
 async def test_object_filter_and_min_confidence(

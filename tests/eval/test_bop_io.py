@@ -22,7 +22,7 @@ from service.eval.bop_io import (
 from service.eval.ply import load_ply
 from tests.eval.synthetic_bop import GTS, K, box_mesh, write_dataset, write_ply_binary
 
-LMO_EVAL = Path("/work/shared/data/lmo/models_eval")
+LMO_EVAL = Path(__file__).resolve().parents[3] / "shared/data/lmo/models_eval"
 
 
 @pytest.fixture(scope="module")

@@ -54,7 +54,7 @@ GLUE_SYM = [
     0,
     1,
 ]
-LMO_INFO = Path("/work/shared/data/lmo/models_eval/models_info.json")
+LMO_INFO = Path(__file__).resolve().parents[3] / "shared/data/lmo/models_eval/models_info.json"
 
 
 def test_no_symmetry_gives_identity_only() -> None:
@@ -113,12 +113,16 @@ def test_continuous_combined_with_discrete() -> None:
         "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}],
     }
     syms = symmetry_transformations(info, max_sym_disc_step=0.1)
-    assert len(syms) == 2 * 32
+    # BOP: the identity, then the 31 non-zero z steps composed with the identity and the flip
+    assert len(syms) == 1 + 2 * (32 - 1)
     for R, _ in syms:
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
         assert np.linalg.det(R) == pytest.approx(1.0)
-    # The second half is the flip followed by the z rotations: z axis maps to -z.
-    np.testing.assert_allclose(syms[40][0] @ [0, 0, 1.0], [0, 0, -1.0], atol=1e-12)
+    # The last 31 are the flip followed by the z rotations: z axis maps to -z.
+    for R, _ in syms[1 + 31 :]:
+        np.testing.assert_allclose(R @ [0, 0, 1.0], [0, 0, -1.0], atol=1e-12)
+    for R, _ in syms[: 1 + 31]:
+        np.testing.assert_allclose(R @ [0, 0, 1.0], [0, 0, 1.0], atol=1e-12)
 
 
 def test_rotation_about_axis_right_handed() -> None:

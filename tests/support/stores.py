@@ -23,14 +23,16 @@ CROP = 64
 NUM_POINTS = 128
 PADDING = 1.2
 OBJECT_ID = 7
+# off-centre on purpose: the box centre is not the object origin (checks the NOCS convention)
 BOX_MM = {
-    "min_x": -40.0,
+    "min_x": -30.0,
     "min_y": -30.0,
-    "min_z": -20.0,
+    "min_z": -10.0,
     "size_x": 80.0,
     "size_y": 60.0,
     "size_z": 40.0,
 }
+BOX_CENTRE_MM = np.array([10.0, 0.0, 10.0])
 DIAMETER_MM = float(np.linalg.norm([80.0, 60.0, 40.0]))
 R_TRUE = cv2.Rodrigues(np.array([0.3, -0.5, 0.2]))[0]
 T_TRUE_MM = np.array([30.0, -20.0, 600.0])
@@ -55,6 +57,31 @@ def scene_images() -> tuple[bytes, bytes, np.ndarray]:
     ok2, depth_png = cv2.imencode(".png", depth)
     assert ok1 and ok2
     return rgb_png.tobytes(), depth_png.tobytes(), depth.astype(np.float32)
+
+
+def box_surface_points(n: int, seed: int = 0) -> np.ndarray:
+    """(n, 3) points spread over the surface of the fixture object's box, object frame, mm."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([BOX_MM["min_x"], BOX_MM["min_y"], BOX_MM["min_z"]])
+    size = np.array([BOX_MM["size_x"], BOX_MM["size_y"], BOX_MM["size_z"]])
+    pts = lo + rng.uniform(0.0, 1.0, (n, 3)) * size
+    axis = rng.integers(0, 3, n)
+    pts[np.arange(n), axis] = lo[axis] + rng.integers(0, 2, n) * size[axis]
+    return pts
+
+
+def object_depth_png() -> bytes:
+    """A 16-bit depth PNG (mm) of the fixture object's box surface at the true pose, 0 elsewhere."""
+    pts_cam = box_surface_points(400_000, seed=2) @ R_TRUE.T + T_TRUE_MM
+    uv = np.rint(pts_cam[:, :2] / pts_cam[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]])
+    u, v = uv[:, 0].astype(np.int64), uv[:, 1].astype(np.int64)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    depth = np.full((H, W), np.inf)
+    np.minimum.at(depth, (v[inside], u[inside]), pts_cam[inside, 2])
+    depth[~np.isfinite(depth)] = 0
+    ok, png = cv2.imencode(".png", np.rint(depth).astype(np.uint16))
+    assert ok
+    return png.tobytes()
 
 
 def detection_box() -> tuple[np.ndarray, np.ndarray]:
@@ -134,7 +161,8 @@ def _pose_outputs(kind: str, box_img: np.ndarray, depth_mm: np.ndarray) -> dict[
             [(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], np.full_like(u, z)], axis=-1
         )
         p_obj = (p_cam - T_TRUE_MM) @ R_TRUE  # R^T (p - t), row-wise
-        nocs = (p_obj / DIAMETER_MM + 0.5).transpose(2, 0, 1).astype(np.float32)
+        nocs = ((p_obj - BOX_CENTRE_MM) / DIAMETER_MM + 0.5).transpose(2, 0, 1)
+        nocs = nocs.astype(np.float32)
         centre = np.array([s / 2, s / 2])
         mask = ((jj - centre[0]) ** 2 + (ii - centre[1]) ** 2 <= (s / 4) ** 2).astype(np.float32)
         return {"nocs": nocs[None], "mask": mask[None]}
@@ -220,8 +248,7 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
                 "description": f"fixture pipeline of kind {kind}",
             },
         )
-    rng = np.random.default_rng(1)
-    pts = (rng.uniform(-0.5, 0.5, (500, 3)) * [80.0, 60.0, 40.0]).astype(np.float32)
+    pts = box_surface_points(2000, seed=1).astype(np.float32)
     (root / "objects/test/points").mkdir(parents=True, exist_ok=True)
     np.save(root / "objects/test/points/obj_000007.npy", pts)
     _write(
