@@ -192,8 +192,9 @@ def main() -> None:
     print(f"# python {platform.python_version()}, numpy {np.__version__}, "
           f"opencv {cv2.__version__}, scipy {scipy.__version__}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")  # fmt: skip
-    print("# solver median_us  (wall clock; cpu_us: median thread CPU time; min_us: fastest call)")
+    print("# <name> <median_us> (wall clock); then '#' lines: median thread CPU time, fastest call")
     only = set(sys.argv[1:])
+    details = []
     for name, make in BENCHES:
         if only and name not in only:
             continue
@@ -201,7 +202,9 @@ def main() -> None:
         if fn is None:
             continue  # e.g. metrics.py with add_s not there yet
         wall_us, cpu_us, min_us = _medians_us(fn)
-        print(f"{name} {wall_us:.1f} cpu_us={cpu_us:.1f} min_us={min_us:.1f}", flush=True)
+        print(f"{name} {wall_us:.1f}", flush=True)
+        details.append(f"# {name} cpu_us={cpu_us:.1f} min_us={min_us:.1f}")
+    print("\n".join(details))
 
 
 if __name__ == "__main__":

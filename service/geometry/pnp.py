@@ -2,7 +2,7 @@
 
 A pose maps object to camera coordinates, ``x_cam = R_cam_from_obj @ x_obj + t_cam_from_obj_mm``;
 object points are in millimetres, image points in pixels (``u`` = column, ``v`` = row), ``K`` is a
-distortion-free pinhole matrix. OpenCV does the minimal and all-points solves (AP3P, SQPnP); the
+distortion-free pinhole matrix. OpenCV does the minimal and all-points solves (EPnP, SQPnP); the
 refinement is our own Levenberg-Marquardt on the rotation vector and translation, because
 ``cv2.solvePnPRefineLM`` takes neither weights nor covariances.
 """
@@ -21,7 +21,7 @@ from service.geometry._guards import all_finite, as_intrinsics, as_points, as_we
 
 __all__ = ["PnPResult", "solve_pnp_ransac", "solve_pnp_uncertainty"]
 
-_SAMPLE = 4  # AP3P uses the 4th point to pick one of its up-to-4 solutions
+_SAMPLE = 4  # EPnP's minimum; the issue names SQPnP or EPnP as minimal solvers
 _CHUNK = 16  # hypotheses solved between two adaptive-stopping checks
 _COLLINEAR_RATIO = 1e-6
 # LM takes a step below this (rad; and times the depth, mm) without evaluating it, and stops:
@@ -270,7 +270,7 @@ def solve_pnp_ransac(
     confidence: float = 0.999,
     refine: bool = True,
 ) -> PnPResult:
-    """Robust PnP: RANSAC over minimal AP3P solves, then weighted LM on the inliers.
+    """Robust PnP: RANSAC over minimal 4-point EPnP solves, then weighted LM on the inliers.
 
     An all-points SQPnP solve is tried first; when every usable point is an inlier of it, RANSAC
     is skipped (the common case for clean keypoints). Otherwise hypotheses come from 4-point
@@ -344,7 +344,7 @@ def solve_pnp_ransac(
             samples = np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE]
             Rs, ts = [], []
             for s in samples:
-                sol = _solve(P[s], uv[s], Km, cv2.SOLVEPNP_AP3P)
+                sol = _solve(P[s], uv[s], Km, cv2.SOLVEPNP_EPNP)
                 if sol is not None:
                     Rs.append(_rotation(sol[0]))
                     ts.append(sol)

@@ -255,7 +255,7 @@ class PosePipeline:
                 method=sol.method + ("+icp" if refined else ""),
                 inliers=sol.inliers,
                 reprojection_error_px=sol.reprojection_error_px,
-                fit_rmse_mm=rmse,
+                fit_rmse_mm=rmse if rmse is not None and np.isfinite(rmse) else None,
                 refined=refined,
             ),
         )
