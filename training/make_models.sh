@@ -11,12 +11,13 @@
 # Training resumes from training/checkpoints/ (gitignored), so a run cut short continues where it
 # stopped when started again; data generation is skipped when the split is complete.
 # Round 1 runs a fixed number of epochs per model (cosine learning rate over them); round 2 runs
-# for a wall-time budget, with the cosine (from lr 1e-3) spread over that time.
+# for a wall-time budget, with the cosine (from lr 1e-3) spread over that time; round 3 is a
+# 13-minute polish from lr 3e-4.
 # Knobs (environment): TRAIN_FRAMES (3000), DENSE_FRAMES (700), TEST_FRAMES (500), R1_DET (14),
 # R1_KP2D (9), R1_KP3D (8) epochs; R2_MINUTES (61) per model; PY (.venv/bin/python), WORKERS (2).
 # Needs Mesa's EGL (apt packages below) for headless rendering; installs them when run as root.
-# Wall time on 2 CPU cores: ~10 min data, ~2 h 10 min training (three models in parallel), ~10 min
-# export + evaluation.
+# Wall time on this 2-core machine (shared with other work): ~10 min data, ~2 h training (the three
+# models in parallel: round 1 ~40 min, round 2 62 min, round 3 13 min), ~5 min export + evaluation.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
@@ -52,7 +53,7 @@ gen train_dense "$DENSE_FRAMES" 2 dense
 gen test "$TEST_FRAMES" 1 sparse
 gen test_dense "$DENSE_TEST_FRAMES" 5 dense
 
-mkdir -p training/logs
+mkdir -p training/checkpoints/logs
 train_round() {  # round, then the training options, then the splits
   local r=$1 opts=$2
   shift 2
@@ -62,11 +63,11 @@ train_round() {  # round, then the training options, then the splits
   # shellcheck disable=SC2086
   {
     "$PY" -m training.train_detector --data "$DATA" "${splits[@]}" --threads 1 --resume \
-      ${opts//@/$R1_DET} > "training/logs/r${r}_detector.log" 2>&1 &
+      ${opts//@/$R1_DET} > "training/checkpoints/logs/r${r}_detector.log" 2>&1 &
     "$PY" -m training.train_pose --kind kp2d --data "$DATA" "${splits[@]}" --threads 1 --resume \
-      ${opts//@/$R1_KP2D} > "training/logs/r${r}_kp2d.log" 2>&1 &
+      ${opts//@/$R1_KP2D} > "training/checkpoints/logs/r${r}_kp2d.log" 2>&1 &
     "$PY" -m training.train_pose --kind kp3d --data "$DATA" "${splits[@]}" --threads 1 --resume \
-      ${opts//@/$R1_KP3D} > "training/logs/r${r}_kp3d.log" 2>&1 &
+      ${opts//@/$R1_KP3D} > "training/checkpoints/logs/r${r}_kp3d.log" 2>&1 &
     wait
   }
 }
@@ -77,6 +78,11 @@ if [ ! -f training/checkpoints/round2.done ]; then
   train_round 2 "--epochs 1000 --lr 1e-3 --max-minutes $((R2_MINUTES + 1)) --anneal-minutes $R2_MINUTES" \
     train train_dense
   touch training/checkpoints/round2.done
+fi
+# round 3: a short low-rate polish
+if [ ! -f training/checkpoints/round3.done ]; then
+  train_round 3 "--epochs 1000 --lr 3e-4 --max-minutes 13 --anneal-minutes 12.5" train train_dense
+  touch training/checkpoints/round3.done
 fi
 
 "$PY" -m training.export --store model_store

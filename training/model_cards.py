@@ -56,7 +56,8 @@ def train_commands(name: str) -> str:
     m = MODULE[name]
     return (f"round 1 `python -m {m} --split train --epochs {R1_EPOCHS[name]} --threads 1 "
             f"--resume`, round 2 `python -m {m} --split train --split train_dense --epochs 1000 "
-            "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`")
+            "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`, round 3 the "
+            "same with `--lr 3e-4 --max-minutes 13 --anneal-minutes 12.5`")
 
 
 def card(name: str, rec: dict, ev: dict | None, data_note: str,
