@@ -99,7 +99,10 @@ def write_manifest(store: Path, name: str) -> Path | None:
         return None
     rec = json.loads(rec_path.read_text())
     inputs, outputs = _graph_io(onnx_path)
-    batching = {"max_batch_size": 32, "max_delay_ms": 2.0, "queue_size": 256}
+    # queues count items: images for the detector, crops (up to max_detections per image) for
+    # the pose models, so a pose queue must hold many images' worth
+    queue = 256 if name == "lmo-detector" else 2048
+    batching = {"max_batch_size": 32, "max_delay_ms": 2.0, "queue_size": queue}
     man: dict = {"name": name, "version": 1, "inputs": inputs, "outputs": outputs,
                  "classes": list(OBJ_IDS), "batching": batching}
     if name == "lmo-detector":
