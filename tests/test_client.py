@@ -20,7 +20,7 @@ from service.client import (
     encode_rgb,
 )
 from service.io.camera import Camera
-from tests.api.test_live import free_port, start_server, wait_ready
+from tests.api.test_live import serving
 from tests.conftest import make_settings
 from tests.support.stores import Scenario
 
@@ -165,15 +165,8 @@ def test_encoders_validate_and_round_trip() -> None:
 
 @pytest.fixture(scope="module")
 def live_url(scenario: Scenario) -> Iterator[str]:
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    proc = start_server(scenario.store, port)
-    try:
-        wait_ready(url, proc)
+    with serving(scenario.store) as url:
         yield url
-    finally:
-        proc.terminate()
-        proc.wait(20)
 
 
 @pytest.mark.live

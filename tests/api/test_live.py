@@ -12,6 +12,8 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
@@ -76,6 +78,21 @@ def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60.0)
             pass
         time.sleep(0.2)
     raise AssertionError("server did not become ready")
+
+
+@contextmanager
+def serving(store: Path, **env: str) -> Iterator[str]:
+    """``sextant serve`` on a free port, ready; yields its URL and stops it afterwards."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    proc = start_server(store, port, **env)
+    try:
+        wait_ready(url, proc)
+        yield url
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait(20)
 
 
 def wait_in_flight(url: str, at_least: int, timeout_s: float = 20.0) -> None:

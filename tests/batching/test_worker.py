@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -22,6 +23,19 @@ def doubling(calls: list[list[int]]):
         return [x * 2 if x >= 0 else ValueError(f"bad item {x}") for x in batch]
 
     return run
+
+
+def gated() -> tuple[threading.Event, list[list[int]], Callable[[list[int]], list[int]]]:
+    """A model that records each batch, then blocks until the gate opens (at most 5 s)."""
+    gate = threading.Event()
+    ran: list[list[int]] = []
+
+    def blocked(batch: list[int]) -> list[int]:
+        ran.append(list(batch))
+        gate.wait(5)
+        return batch
+
+    return gate, ran, blocked
 
 
 async def started(worker: BatchWorker) -> BatchWorker:
@@ -106,12 +120,7 @@ async def test_wrong_result_count_is_an_inference_error() -> None:
 
 
 async def test_full_queue_is_overloaded_with_retry_after() -> None:
-    gate = threading.Event()
-
-    def blocked(batch: list[int]) -> list[int]:
-        gate.wait(5)
-        return batch
-
+    gate, _, blocked = gated()
     w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=2))
     try:
         first = asyncio.ensure_future(w.submit(0, deadline=far()))
@@ -129,14 +138,7 @@ async def test_full_queue_is_overloaded_with_retry_after() -> None:
 
 
 async def test_expired_items_are_dropped_before_they_run() -> None:
-    gate = threading.Event()
-    ran: list[list[int]] = []
-
-    def blocked(batch: list[int]) -> list[int]:
-        ran.append(list(batch))
-        gate.wait(5)
-        return batch
-
+    gate, ran, blocked = gated()
     w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
     try:
         first = asyncio.ensure_future(w.submit(0, deadline=far()))
@@ -153,14 +155,7 @@ async def test_expired_items_are_dropped_before_they_run() -> None:
 
 
 async def test_cancelled_callers_have_their_items_dropped() -> None:
-    gate = threading.Event()
-    ran: list[list[int]] = []
-
-    def blocked(batch: list[int]) -> list[int]:
-        ran.append(list(batch))
-        gate.wait(5)
-        return batch
-
+    gate, ran, blocked = gated()
     w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
     try:
         first = asyncio.ensure_future(w.submit(0, deadline=far()))

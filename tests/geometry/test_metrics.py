@@ -12,26 +12,9 @@ from scipy.spatial.transform import Rotation
 from service.errors import ShapeError
 from service.geometry import metrics as m
 from service.geometry.symmetries import symmetry_transformations
+from tests.geometry.conftest import EGGBOX_SYM
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-EGGBOX_SYM = [
-    -0.999964,
-    -0.00333777,
-    -0.0077452,
-    0.232611,
-    0.00321462,
-    -0.999869,
-    0.0158593,
-    0.694388,
-    -0.00779712,
-    0.0158338,
-    0.999844,
-    -0.0792063,
-    0,
-    0,
-    0,
-    1,
-]
 
 
 def box_pts(a: float = 40.0, b: float = 20.0, c: float = 10.0) -> np.ndarray:

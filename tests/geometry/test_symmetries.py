@@ -16,44 +16,8 @@ from service.geometry.symmetries import (
     stack_symmetries,
     symmetry_transformations,
 )
+from tests.geometry.conftest import EGGBOX_SYM, GLUE_SYM
 
-# obj 10 (eggbox) and obj 11 (glue) of LM-O, copied from models_eval/models_info.json.
-EGGBOX_SYM = [
-    -0.999964,
-    -0.00333777,
-    -0.0077452,
-    0.232611,
-    0.00321462,
-    -0.999869,
-    0.0158593,
-    0.694388,
-    -0.00779712,
-    0.0158338,
-    0.999844,
-    -0.0792063,
-    0,
-    0,
-    0,
-    1,
-]
-GLUE_SYM = [
-    -0.999633,
-    0.026679,
-    0.00479336,
-    -0.262139,
-    -0.0266744,
-    -0.999644,
-    0.00100504,
-    -0.197966,
-    0.00481847,
-    0.000876815,
-    0.999988,
-    0.0321652,
-    0,
-    0,
-    0,
-    1,
-]
 LMO_INFO = Path(__file__).resolve().parents[3] / "shared/data/lmo/models_eval/models_info.json"
 
 
