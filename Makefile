@@ -1,12 +1,15 @@
-# The two commands: `make run` serves the bundled models, `make test` runs the whole suite.
+# The two commands: `make run` serves the bundled models, `make test` runs the lint checks
+# (ruff check, ruff format --check, mypy) and then the whole suite; `make test-fast` skips the
+# slow and live-server tests, `make lint` runs only the checks, `make format` fixes what it can.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 HOST ?= 127.0.0.1
 PORT ?= 8080
 STORE ?= model_store
+LINT_DIRS := service training benchmarks tests
 
-.PHONY: run test lint bench bench-geometry models soak clean
+.PHONY: run test test-fast lint format bench bench-geometry models soak clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -23,12 +26,21 @@ $(VENV)/.installed-test: pyproject.toml | $(BIN)/python
 run: $(VENV)/.installed-run
 	$(BIN)/sextant serve --host $(HOST) --port $(PORT) --store $(STORE)
 
-test: $(VENV)/.installed-test
+# the same checks as .pre-commit-config.yaml
+lint: $(VENV)/.installed-test
+	$(BIN)/ruff check $(LINT_DIRS)
+	$(BIN)/ruff format --check $(LINT_DIRS)
+	$(BIN)/mypy service
+
+test: lint
 	$(BIN)/python -m pytest
 
-lint: $(VENV)/.installed-test
-	$(BIN)/ruff check service tests
-	$(BIN)/mypy service
+test-fast: $(VENV)/.installed-test
+	$(BIN)/python -m pytest -m "not slow and not live"
+
+format: $(VENV)/.installed-test
+	$(BIN)/ruff check --fix $(LINT_DIRS)
+	$(BIN)/ruff format $(LINT_DIRS)
 
 $(VENV)/.installed-bench: pyproject.toml | $(VENV)/.installed-test
 	$(BIN)/python -m pip install -q -e '.[test,bench]'

@@ -435,6 +435,12 @@ components:
         symmetric:
           type: boolean
           title: Symmetric
+        max_instances:
+          anyOf:
+          - type: integer
+          - type: 'null'
+          title: Max Instances
+          description: 'poses kept per image for this object (null: no limit)'
       type: object
       required:
       - id
@@ -672,6 +678,12 @@ components:
         decode:
           type: number
           title: Decode
+          description: images to arrays, camera checks
+          default: 0.0
+        preprocess:
+          type: number
+          title: Preprocess
+          description: detector letterbox, pose-model crops
           default: 0.0
         queue_wait:
           type: number
@@ -699,6 +711,7 @@ components:
           default: 0.0
       type: object
       title: Timings
+      description: Server-side time per stage of one request, milliseconds.
     CameraIn:
       additionalProperties: false
       properties:

@@ -24,10 +24,9 @@ from fastapi import FastAPI, File, Form, UploadFile  # noqa: E402
 from fastapi.responses import JSONResponse  # noqa: E402
 
 from service.api.problems import problem_for  # noqa: E402
-from service.api.requests import RawPose, decode_pose  # noqa: E402
-from service.api.schemas import PoseOptions  # noqa: E402
 from service.errors import InferenceError, SextantError  # noqa: E402
 from service.pipeline.models import DetectorBatch, PoseBatch  # noqa: E402
+from service.pipeline.query import PoseOptions, build_query  # noqa: E402
 from service.pipeline.runner import PoseEstimate, PoseQuery  # noqa: E402
 from service.runtime import Runtime  # noqa: E402
 from service.settings import Settings  # noqa: E402
@@ -46,17 +45,16 @@ class DirectPipeline:
         self.pose = PoseBatch(self.pipeline.pose_model)
 
     def decode(self, rgb: bytes, depth: bytes | None, camera: dict[str, Any]) -> PoseQuery:
-        """Bytes as uploaded -> a query, through the service's own decoder and checks."""
-        raw = RawPose(rgb, depth, camera, PoseOptions(), 0.0)
-        d = decode_pose(raw, self.settings)
-        depth_mm = d.depth_mm if self.pipeline.needs_depth else None
-        return PoseQuery(
-            rgb=d.rgb,
-            K=d.camera.K(),
-            deadline=time.monotonic() + 60.0,
-            depth_mm=depth_mm,
-            max_detections=self.settings.limits.max_detections,
-        )
+        """Bytes as uploaded -> a query, through the service's own builder and checks."""
+        return build_query(
+            rgb,
+            depth,
+            camera,
+            PoseOptions(),
+            limits=self.settings.limits,
+            pipeline=self.pipeline,
+            arrived=time.monotonic(),
+        ).query
 
     def estimate_one(self, q: PoseQuery) -> tuple[list[PoseEstimate], dict[str, float]]:
         """One image: detector at batch 1, then the pose model once per crop (batch 1)."""

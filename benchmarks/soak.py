@@ -20,12 +20,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
-import os
 import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -38,6 +34,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from service.bench.cli import parse_duration  # noqa: E402
+from service.testing.server import ServerFailed, free_port, running, sextant_command  # noqa: E402
 
 TARGET_RSS_GROWTH = 0.10
 TARGET_P99_DRIFT = 0.20
@@ -52,21 +51,6 @@ class Window:
 
     def p(self, q: float) -> float:
         return float(np.percentile(self.latencies_ms, q)) if self.latencies_ms else float("nan")
-
-
-def parse_duration(text: str) -> float:
-    """``90``, ``90s``, ``3m``, ``1h`` -> seconds."""
-    units = {"s": 1.0, "m": 60.0, "h": 3600.0}
-    text = text.strip().lower()
-    if text and text[-1] in units:
-        return float(text[:-1]) * units[text[-1]]
-    return float(text)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def rss_mb(pid: int) -> float:
@@ -84,7 +68,7 @@ def choose_store(tmp: Path) -> tuple[Path, str, bytes, dict[str, Any]]:
         camera = {k: camera[k] for k in ("fx", "fy", "cx", "cy", "depth_scale") if k in camera}
         rgb = (ROOT / "examples/scene.jpg").read_bytes()
         return bundled, f"bundled store {bundled} (examples/scene.jpg)", rgb, camera
-    from tests.support.stores import build_store
+    from service.testing.stores import build_store
 
     scenario = build_store(tmp / "store")
     return (
@@ -93,41 +77,6 @@ def choose_store(tmp: Path) -> tuple[Path, str, bytes, dict[str, Any]]:
         scenario.rgb_png,
         scenario.camera,
     )
-
-
-def start_server(store: Path, port: int, log: Any) -> subprocess.Popen[bytes]:
-    # the server's log goes to a file: an unread pipe would fill and block the server
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--store",
-            str(store),
-        ],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        cwd=ROOT,
-    )
-
-
-async def wait_ready(client: httpx.AsyncClient, proc: subprocess.Popen[bytes]) -> None:
-    end = time.monotonic() + 120.0
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the server exited with {proc.returncode}")
-        with contextlib.suppress(httpx.HTTPError):
-            if (await client.get("/readyz", timeout=1.0)).status_code == 200:
-                return
-        await asyncio.sleep(0.2)
-    raise RuntimeError("the server did not become ready in 120 s")
 
 
 class Load:
@@ -217,54 +166,46 @@ def windows(
     return out
 
 
-async def soak(args: argparse.Namespace) -> int:
+def soak(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="sextant-soak-") as tmp:
         store, what, rgb, camera = choose_store(Path(tmp))
         print(f"store: {what}", flush=True)
         port = free_port()
-        log_path = Path(tmp) / "server.log"
-        log = log_path.open("wb")
-        proc = start_server(store, port, log)
-        limits = httpx.Limits(max_connections=256, max_keepalive_connections=64)
-        timeout = httpx.Timeout(60.0)
+        cmd = sextant_command(store, port)
+        env = {"PYTHONPATH": str(ROOT)}
         try:
-            async with httpx.AsyncClient(
-                base_url=f"http://127.0.0.1:{port}", limits=limits, timeout=timeout
-            ) as client:
-                try:
-                    await wait_ready(client, proc)
-                except RuntimeError as exc:
-                    log.flush()
-                    tail = log_path.read_text(errors="replace")[-2000:]
-                    print(f"server failed: {exc}\n{tail}", file=sys.stderr)
-                    return 2
+            with running(cmd, port, timeout_s=120.0, grace_s=30.0, env=env, cwd=ROOT) as server:
                 print(
-                    f"server pid {proc.pid} on port {port}; RSS {rss_mb(proc.pid):.1f} MB",
+                    f"server pid {server.pid} on port {port}; RSS {rss_mb(server.pid):.1f} MB",
                     flush=True,
                 )
-                probe = Load(client, rgb, camera)
-                sat = await closed_loop(probe, args.probe_concurrency, args.probe)
-                probe_errors = sum(1 for s in probe.samples if not s[2])
-                rate = args.load * sat
-                print(
-                    f"probe: {sat:.1f} req/s saturated with {args.probe_concurrency} clients "
-                    f"over {args.probe:g} s ({probe_errors} errors); open loop at "
-                    f"{rate:.1f} req/s ({args.load:.0%}) for {args.duration:g} s",
-                    flush=True,
-                )
-                load = Load(client, rgb, camera)
-                rss: list[tuple[float, float]] = []
-                await open_loop(load, rate, args.duration, proc.pid, rss)
-        finally:
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-            log.close()
+                sat, rate, load, rss = asyncio.run(drive(args, server.url, server.pid, rgb, camera))
+        except ServerFailed as exc:
+            print(f"server failed: {exc}", file=sys.stderr)
+            return 2
         return report(args, sat, rate, load, rss, what)
+
+
+async def drive(
+    args: argparse.Namespace, url: str, pid: int, rgb: bytes, camera: dict[str, Any]
+) -> tuple[float, float, Load, list[tuple[float, float]]]:
+    """The closed-loop probe, then the open-loop run: (saturation, rate, load, RSS samples)."""
+    limits = httpx.Limits(max_connections=256, max_keepalive_connections=64)
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60.0) as client:
+        probe = Load(client, rgb, camera)
+        sat = await closed_loop(probe, args.probe_concurrency, args.probe)
+        probe_errors = sum(1 for s in probe.samples if not s[2])
+        rate = args.load * sat
+        print(
+            f"probe: {sat:.1f} req/s saturated with {args.probe_concurrency} clients "
+            f"over {args.probe:g} s ({probe_errors} errors); open loop at "
+            f"{rate:.1f} req/s ({args.load:.0%}) for {args.duration:g} s",
+            flush=True,
+        )
+        load = Load(client, rgb, camera)
+        rss: list[tuple[float, float]] = []
+        await open_loop(load, rate, args.duration, pid, rss)
+    return sat, rate, load, rss
 
 
 def report(
@@ -373,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--load must be in (0, 1]")
     # SIGTERM as Ctrl-C, so the server this started is stopped on the way out
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    return asyncio.run(soak(args))
+    return soak(args)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import logging
 import math
@@ -97,15 +96,12 @@ def _models_check(args: argparse.Namespace) -> int:
     return 0
 
 
-def _optional_subcommand(sub: Any, module: str, adder: str) -> None:
-    try:
-        mod = importlib.import_module(module)
-    except ImportError:
-        return
-    getattr(mod, adder)(sub)
-
-
 def build_parser() -> argparse.ArgumentParser:
+    # imported here, not at the top: they load numpy, which must come after main() has set
+    # OPENBLAS_NUM_THREADS (a failing import fails the command, as it should)
+    from service.bench.cli import add_bench_parser
+    from service.eval.cli import add_eval_parser
+
     parser = argparse.ArgumentParser(
         prog="sextant", description="6D object pose estimation service"
     )
@@ -124,8 +120,8 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument("dir", type=Path)
     check.set_defaults(func=_models_check)
 
-    _optional_subcommand(sub, "service.eval.cli", "add_eval_parser")
-    _optional_subcommand(sub, "service.bench.cli", "add_bench_parser")
+    add_eval_parser(sub)
+    add_bench_parser(sub)
     return parser
 
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from service.batching.worker import BatchObserver, BatchWorker
 from service.errors import UnknownPipeline
-from service.pipeline.models import DetectorBatch, PoseBatch
+from service.pipeline.models import DetectorBatch, PoseBatch, batch_function
 from service.pipeline.runner import PosePipeline
 from service.settings import Settings
 from service.store.loader import (
@@ -73,9 +73,7 @@ class Runtime:
         self._batchers: dict[str, DetectorBatch | PoseBatch] = {}
         for name, model in self.store.models.items():
             cfg = batch_config(model, settings)
-            batcher = (
-                DetectorBatch(model) if model.manifest.role == "detector" else PoseBatch(model)
-            )
+            batcher = batch_function(model)
             self._batchers[name] = batcher
             self.batch_configs[name] = cfg
             self.workers[name] = BatchWorker(

@@ -1,4 +1,5 @@
-"""Shared fixtures: a fixture model store with one pipeline per pose kind, and app clients."""
+"""Shared fixtures: a fixture model store with one pipeline per pose kind, app clients, and the
+small copy of the LM-O object data in tests/data/lmo."""
 
 from __future__ import annotations
 
@@ -12,7 +13,15 @@ import pytest
 
 from service.api.app import create_app
 from service.settings import Settings
-from tests.support.stores import Scenario, build_store
+from service.testing.stores import Scenario, build_store
+
+LMO_TEST_DIR = Path(__file__).resolve().parent / "data" / "lmo"
+
+
+@pytest.fixture(scope="session")
+def lmo_dir() -> Path:
+    """LM-O camera, models_info and decimated meshes, BOP layout (tests/data/lmo/README.md)."""
+    return LMO_TEST_DIR
 
 
 @pytest.fixture(scope="session")

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from service.cli import build_parser, main
 from service.settings import load_settings
-from tests.support.stores import Scenario
+from service.testing.stores import Scenario
 
 
 def test_models_check_ok(scenario: Scenario, capsys: pytest.CaptureFixture[str]) -> None:
@@ -32,6 +32,16 @@ def test_models_check_names_the_bad_field(
     assert main(["models", "check", str(store)]) == 1
     err = capsys.readouterr().err
     assert "INVALID" in err and "manifest.json" in err and "input_size" in err
+
+
+def test_eval_and_bench_are_always_subcommands() -> None:
+    from service.eval.cli import main_eval
+
+    parser = build_parser()
+    args = parser.parse_args(["eval", "--dataset", "d", "--score", "r.csv"])
+    assert args.func is main_eval
+    args = parser.parse_args(["bench", "--url", "http://127.0.0.1:9"])
+    assert args.func.__module__ == "service.bench.cli"
 
 
 def test_settings_sources(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

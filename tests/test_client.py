@@ -13,6 +13,7 @@ import pytest
 from service.api.app import create_app
 from service.client import (
     AsyncSextantClient,
+    PoseRequestOptions,
     SextantClient,
     SextantHTTPError,
     encode_depth,
@@ -20,9 +21,10 @@ from service.client import (
     encode_rgb,
 )
 from service.io.camera import Camera
-from tests.api.test_live import serving
+from service.pipeline.query import PoseOptions
+from service.testing.server import serving
+from service.testing.stores import Scenario
 from tests.conftest import make_settings
-from tests.support.stores import Scenario
 
 
 @pytest.fixture
@@ -63,7 +65,7 @@ async def test_estimate_returns_typed_frozen_result(
     assert result.pipeline.name == "test-keypoints2d"
     assert (result.image_width, result.image_height) == (640, 480)
     assert result.batch.detector >= 1 and all(b >= 1 for b in result.batch.pose)
-    assert result.timings_ms.total > 0
+    assert result.timings_ms.total > 0 and result.timings_ms.preprocess > 0
     assert result.raw["request_id"] == result.request_id
     np.testing.assert_allclose(pose.T_cam_from_obj[:3, 3], pose.t_cam_from_obj_m)
 
@@ -95,6 +97,28 @@ async def test_options_are_sent(aclient: AsyncSextantClient, scenario: Scenario)
         min_confidence=0.1, timeout_ms=5000,
     )  # fmt: skip
     assert result.poses[0].solver.refined
+
+
+async def test_max_detections_is_sent(aclient: AsyncSextantClient, scenario: Scenario) -> None:
+    result = await aclient.estimate(scenario.rgb_png, camera=scenario.camera, max_detections=1)
+    assert len(result.poses) == 1
+    with pytest.raises(SextantHTTPError) as info:  # over the server's limit (50)
+        await aclient.estimate(scenario.rgb_png, camera=scenario.camera, max_detections=51)
+    assert info.value.status == 400 and info.value.field == "max_detections"
+
+
+def test_the_client_sends_every_request_option() -> None:
+    assert set(PoseRequestOptions.__annotations__) == set(PoseOptions.model_fields)
+    body, _ = encode_pose_request(
+        b"\x89PNG\r\n\x1a\n", camera={"fx": 1, "fy": 1, "cx": 0, "cy": 0}, pipeline="p",
+        objects=[7], min_confidence=0.5, max_detections=3, refine=False, timeout_ms=900,
+    )  # fmt: skip
+    sent = {"pipeline": "p", "objects": "7", "min_confidence": "0.5", "max_detections": "3",
+            "refine": "none", "timeout_ms": "900"}  # fmt: skip
+    for name, value in sent.items():
+        assert f'name="{name}"\r\n\r\n{value}\r\n'.encode() in body
+    with pytest.raises(TypeError, match="colour"):
+        encode_pose_request(b"x", camera={}, colour="red")  # type: ignore[call-arg]
 
 
 async def test_problem_becomes_typed_error(aclient: AsyncSextantClient, scenario: Scenario) -> None:

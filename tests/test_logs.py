@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 
 from service.logs import JsonFormatter, configure_logging, request_id_var
+from service.testing.stores import Scenario
 from tests.api.test_errors import form
-from tests.support.stores import Scenario
 
 KEY = "sk-log-test-5f1e2d3c4b5a"
 

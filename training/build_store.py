@@ -1,6 +1,6 @@
 """Write the model store's object set, pipelines and model manifests (docs/model-contracts.md).
 
-    python -m training.build_store [--store model_store]
+    python -m training.build_store [--store model_store] [--lmo-dir DIR]
 
 The object set comes from the LM-O data (models_info.json, models_eval meshes); each model
 manifest is written from its exported ONNX graph (input/output names and fixed dims) and its
@@ -12,42 +12,63 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from training.lmo import OBJ_IDS, OBJ_NAMES, box_keypoints_mm, load_mesh, models_info, symmetries
+from service.geometry.transforms import box_keypoints_mm
+from training.crops import NORMALISATION
+from training.lmo import OBJ_IDS, OBJ_NAMES, add_lmo_dir_arg, load_mesh, models_info, symmetries
 from training.paths import CKPT_DIR
 
-SCALE = 1.0 / 255.0
-MEAN = [0.485, 0.456, 0.406]
-STD = [0.229, 0.224, 0.225]
-SOLVER = {"pnp_reprojection_px": 8.0, "ransac_iterations": 100, "kabsch_inlier_mm": 20.0,
-          "voting_hypotheses": 128, "voting_cosine": 0.99, "densepose_mode": "best",
-          "icp_max_distance_mm": 20.0, "min_mask_pixels": 20}
+SCALE = NORMALISATION.scale
+MEAN = list(NORMALISATION.mean)
+STD = list(NORMALISATION.std)
+SOLVER = {
+    "pnp_reprojection_px": 8.0,
+    "ransac_iterations": 100,
+    "kabsch_inlier_mm": 20.0,
+    "voting_hypotheses": 128,
+    "voting_cosine": 0.99,
+    "densepose_mode": "best",
+    "icp_max_distance_mm": 20.0,
+    "min_mask_pixels": 20,
+}
 N_SURFACE_POINTS = 2000
 
 
-def write_object_set(store: Path) -> Path:
-    """objects/lmo/objects.json + points/obj_XXXXXX.npy (float32 [P,3] mm, models_eval sample)."""
+def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
+    """objects/lmo/objects.json + points/obj_XXXXXX.npy (float32 [P,3] mm, models_eval sample).
+
+    ``lmo_dir``: the LM-O data folder (see ``training.lmo``)."""
     root = store / "objects" / "lmo"
     (root / "points").mkdir(parents=True, exist_ok=True)
-    info = models_info()
+    info = models_info(lmo_dir)
     objects = []
     for o in OBJ_IDS:
         inf = info[o]
-        pts = load_mesh(o, sub="models_eval").pts_obj_mm
+        pts = load_mesh(o, lmo_dir, sub="models_eval").vertices_mm
         rng = np.random.default_rng(o)
         if len(pts) > N_SURFACE_POINTS:
             pts = pts[np.sort(rng.choice(len(pts), N_SURFACE_POINTS, replace=False))]
         rel = f"points/obj_{o:06d}.npy"
         np.save(root / rel, pts.astype(np.float32))
         disc, cont = symmetries(inf)
-        objects.append({
-            "id": o, "name": OBJ_NAMES[o], "diameter_mm": inf["diameter"],
-            "box_mm": {k: inf[k] for k in ("min_x", "min_y", "min_z", "size_x", "size_y",
-                                           "size_z")},
-            "keypoints_mm": [[round(float(v), 4) for v in p] for p in box_keypoints_mm(inf)],
-            "symmetries_discrete": disc, "symmetries_continuous": cont, "points": rel})
+        objects.append(
+            {
+                "id": o,
+                "name": OBJ_NAMES[o],
+                "diameter_mm": inf["diameter"],
+                "box_mm": {
+                    k: inf[k] for k in ("min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
+                },
+                "keypoints_mm": [[round(float(v), 4) for v in p] for p in box_keypoints_mm(inf)],
+                "symmetries_discrete": disc,
+                "symmetries_continuous": cont,
+                "points": rel,
+                "max_instances": 1,  # LM-O: one instance of each object per image
+            }
+        )
     path = root / "objects.json"
     path.write_text(json.dumps({"name": "lmo", "objects": objects}, indent=1) + "\n")
     return path
@@ -57,15 +78,27 @@ def write_pipelines(store: Path) -> None:
     root = store / "pipelines"
     root.mkdir(parents=True, exist_ok=True)
     pipes = [
-        {"name": "lmo-rgb", "version": "1", "default": True,
-         "description": "LM-O objects from RGB: detector + 2D box keypoints + PnP",
-         "detector": "lmo-detector", "pose_model": "lmo-kp2d", "object_set": "lmo",
-         "solver": SOLVER},
-        {"name": "lmo-rgbd", "version": "1", "default": False,
-         "description": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth "
-                        "points + Kabsch",
-         "detector": "lmo-detector", "pose_model": "lmo-kp3d", "object_set": "lmo",
-         "solver": SOLVER},
+        {
+            "name": "lmo-rgb",
+            "version": "1",
+            "default": True,
+            "description": "LM-O objects from RGB: detector + 2D box keypoints + PnP",
+            "detector": "lmo-detector",
+            "pose_model": "lmo-kp2d",
+            "object_set": "lmo",
+            "solver": SOLVER,
+        },
+        {
+            "name": "lmo-rgbd",
+            "version": "1",
+            "default": False,
+            "description": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth "
+            "points + Kabsch",
+            "detector": "lmo-detector",
+            "pose_model": "lmo-kp3d",
+            "object_set": "lmo",
+            "solver": SOLVER,
+        },
     ]
     for p in pipes:
         (root / f"{p['name']}.json").write_text(json.dumps(p, indent=1) + "\n")
@@ -82,13 +115,26 @@ def _graph_io(onnx_path: Path) -> tuple[list[dict], list[dict]]:
         for v in vals:
             if v.name in names:
                 continue
-            dims = [d.dim_value if d.HasField("dim_value") else -1
-                    for d in v.type.tensor_type.shape.dim]
+            dims = [
+                d.dim_value if d.HasField("dim_value") else -1 for d in v.type.tensor_type.shape.dim
+            ]
             dims[0] = -1
             out.append({"name": v.name, "shape": dims, "dtype": "float32"})
         return out
 
     return io(g.input), io(g.output)
+
+
+def _preprocess(h: int, w: int, **extra: Any) -> dict[str, Any]:
+    """A manifest's ``preprocess``: RGB scaled to 0..1, ImageNet mean/std, and ``extra``."""
+    return {
+        "input_size": [h, w],
+        "channel_order": "rgb",
+        "scale": SCALE,
+        "mean": MEAN,
+        "std": STD,
+        **extra,
+    }
 
 
 def write_manifest(store: Path, name: str) -> Path | None:
@@ -103,23 +149,37 @@ def write_manifest(store: Path, name: str) -> Path | None:
     # the pose models, so a pose queue must hold many images' worth
     queue = 256 if name == "lmo-detector" else 2048
     batching = {"max_batch_size": 32, "max_delay_ms": 2.0, "queue_size": queue}
-    man: dict = {"name": name, "version": 1, "inputs": inputs, "outputs": outputs,
-                 "classes": list(OBJ_IDS), "batching": batching}
+    man: dict = {
+        "name": name,
+        "version": 1,
+        "inputs": inputs,
+        "outputs": outputs,
+        "classes": list(OBJ_IDS),
+        "batching": batching,
+    }
     if name == "lmo-detector":
         h, w = rec["input_hw"]
         man.update(role="detector", kind="yolov8")
-        man["preprocess"] = {"input_size": [h, w], "channel_order": "rgb", "scale": SCALE,
-                             "mean": MEAN, "std": STD}
-        man["postprocess"] = {"score_threshold": 0.3, "iou_threshold": 0.5,
-                              "max_detections": 100}
+        man["preprocess"] = _preprocess(h, w)
+        man["postprocess"] = {"score_threshold": 0.3, "iou_threshold": 0.5, "max_detections": 100}
     else:
         s = rec["size"]
         man.update(role="pose", kind="keypoints2d" if name == "lmo-kp2d" else "keypoints3d")
-        man["preprocess"] = {"input_size": [s, s], "channel_order": "rgb", "scale": SCALE,
-                             "mean": MEAN, "std": STD, "crop_padding": rec["padding"],
-                             "num_points": rec["num_points"]}
-    order = ["name", "role", "kind", "version", "inputs", "outputs", "preprocess", "classes",
-             "batching", "postprocess"]
+        man["preprocess"] = _preprocess(
+            s, s, crop_padding=rec["padding"], num_points=rec["num_points"]
+        )
+    order = [
+        "name",
+        "role",
+        "kind",
+        "version",
+        "inputs",
+        "outputs",
+        "preprocess",
+        "classes",
+        "batching",
+        "postprocess",
+    ]
     man = {k: man[k] for k in order if k in man}
     path = store / "models" / name / "manifest.json"
     path.write_text(json.dumps(man, indent=1) + "\n")
@@ -129,9 +189,10 @@ def write_manifest(store: Path, name: str) -> Path | None:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Write the model store's object set and manifests")
     ap.add_argument("--store", default="model_store")
+    add_lmo_dir_arg(ap)
     a = ap.parse_args(argv)
     store = Path(a.store)
-    print(write_object_set(store))
+    print(write_object_set(store, a.lmo_dir))
     write_pipelines(store)
     for name in ("lmo-detector", "lmo-kp2d", "lmo-kp3d"):
         print(name, write_manifest(store, name))

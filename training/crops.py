@@ -1,53 +1,39 @@
-"""Crops and depth points exactly as docs/model-contracts.md defines them (numpy + OpenCV).
+"""The pose models' inputs in training, made by the service's own code (docs/model-contracts.md).
 
-Used by training (with box jitter) and by evaluation (with detector boxes).
+Boxes are ``(x1, y1, x2, y2)`` image pixels everywhere, as in the service. Crops are
+``service.pipeline.preprocess``'s ``crop_window`` + ``crop_and_resize``, so a training crop is
+the service's crop to the bit; the pixel normalisation is the service's ``Normalisation`` with the
+bundled models' mean and std (also written to their manifests by ``training.build_store``); depth
+points are ``service.geometry.backproject``'s back-projection, sampled evenly (deterministic) or
+at random (augmentation) here.
 """
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
-MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-STD = np.array([0.229, 0.224, 0.225], np.float32)
+from service.geometry.backproject import backproject_depth_with_pixels
+from service.pipeline.preprocess import Normalisation
+
+__all__ = ["NORMALISATION", "normalise", "xyxy_from_xywh", "sample_indices", "box_points"]
+
+NORMALISATION = Normalisation(
+    channel_order="rgb",
+    scale=1.0 / 255.0,
+    mean=(0.485, 0.456, 0.406),
+    std=(0.229, 0.224, 0.225),
+)
 
 
 def normalise(rgb: np.ndarray) -> np.ndarray:
-    """uint8 [...,H,W,3] RGB -> float32 [...,3,H,W]: x/255, then (x - mean) / std."""
-    x = (rgb.astype(np.float32) / 255.0 - MEAN) / STD
-    return np.moveaxis(x, -1, -3)
+    """uint8 [H,W,3] RGB -> float32 [3,H,W], exactly as the service feeds the bundled models."""
+    return NORMALISATION.to_chw(rgb)
 
 
-def crop_window(box_xywh: np.ndarray, padding: float) -> tuple[float, float, float]:
-    """Square crop window (x0, y0, side) in image pixels: side = padding * max(w, h), centred."""
+def xyxy_from_xywh(box_xywh: np.ndarray) -> np.ndarray:
+    """float64 [4] ``(x1, y1, x2, y2)`` of a BOP ``(x, y, w, h)`` box (pixels)."""
     x, y, w, h = (float(v) for v in box_xywh)
-    side = max(padding * max(w, h), 1.0)
-    return x + w / 2 - side / 2, y + h / 2 - side / 2, side
-
-
-def crop_square(rgb: np.ndarray, window: tuple[float, float, float], size: int) -> np.ndarray:
-    """Crop window (x0, y0, side) of a uint8 [H,W,3] image to [size,size,3]; zeros outside.
-
-    Crop pixel (j, i) samples image pixel (x0 + j * side / size, y0 + i * side / size), so a
-    crop-normalised coordinate x maps to u = x0 + x * side.
-    """
-    x0, y0, side = window
-    s = side / size
-    M = np.array([[s, 0, x0], [0, s, y0]], np.float64)
-    return cv2.warpAffine(rgb, M, (size, size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                          borderMode=cv2.BORDER_CONSTANT, borderValue=(0, 0, 0))
-
-
-def box_pixels(depth_mm: np.ndarray, box_xywh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(v, u) int arrays of the pixels inside the box with valid depth (> 0), row-major order."""
-    H, W = depth_mm.shape
-    x, y, w, h = (float(v) for v in box_xywh)
-    u0, v0 = max(int(np.floor(x)), 0), max(int(np.floor(y)), 0)
-    u1, v1 = min(int(np.ceil(x + w)), W), min(int(np.ceil(y + h)), H)
-    if u1 <= u0 or v1 <= v0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    vv, uu = np.nonzero(depth_mm[v0:v1, u0:u1] > 0)
-    return vv + v0, uu + u0
+    return np.array([x, y, x + w, y + h])
 
 
 def sample_indices(n_valid: int, n: int, rng: np.random.Generator | None = None) -> np.ndarray:
@@ -62,27 +48,31 @@ def sample_indices(n_valid: int, n: int, rng: np.random.Generator | None = None)
     return np.arange(n) % n_valid
 
 
-def backproject(depth_mm: np.ndarray, K: np.ndarray, v: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """float32 [M,3] camera-frame points in metres of pixels (v, u)."""
-    z = depth_mm[v, u].astype(np.float64) / 1000.0
-    x = (u - K[0, 2]) * z / K[0, 0]
-    y = (v - K[1, 2]) * z / K[1, 1]
-    return np.stack([x, y, z], 1).astype(np.float32)
+def box_points(
+    depth_mm: np.ndarray,
+    K: np.ndarray,
+    box_xyxy: np.ndarray,
+    n: int,
+    rng: np.random.Generator | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Depth points of a box for the RGB-D models.
 
+    Args:
+        depth_mm: [H,W] depth in mm (uint16 or float), 0 = missing.
+        K: [3,3] intrinsics, pixels.
+        box_xyxy: ``(x1, y1, x2, y2)`` pixels; the pixels it touches are used.
+        n: number of points.
+        rng: random sampling when given, else evenly spaced.
 
-def box_points(depth_mm: np.ndarray, K: np.ndarray, box_xywh: np.ndarray, n: int,
-               rng: np.random.Generator | None = None
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Depth points of a box for RGB-D models.
-
-    Returns (points_m [n,3] float32 minus centroid, centroid_m [3], v [n], u [n]); all zeros
-    (and empty v, u) when the box has no valid depth.
+    Returns:
+        (points [n,3] float32 camera frame in metres minus their centroid, centroid [3] m,
+        v [n], u [n] pixel rows and columns); zeros (and empty v, u) without valid depth.
     """
-    v, u = box_pixels(depth_mm, box_xywh)
-    idx = sample_indices(len(v), n, rng)
+    pts, uv = backproject_depth_with_pixels(depth_mm, K, 1.0, box_xyxy=box_xyxy)
+    idx = sample_indices(len(pts), n, rng)
     if len(idx) == 0:
-        return np.zeros((n, 3), np.float32), np.zeros(3, np.float32), v[:0], u[:0]
-    v, u = v[idx], u[idx]
-    pts = backproject(depth_mm, K, v, u)
+        empty = np.zeros(0, np.int64)
+        return np.zeros((n, 3), np.float32), np.zeros(3, np.float32), empty, empty
+    pts = pts[idx]
     c = pts.mean(0)
-    return pts - c, c, v, u
+    return pts - c, c, uv[idx, 1].astype(np.int64), uv[idx, 0].astype(np.int64)

@@ -1,5 +1,8 @@
 """Training sets built from a BOP split: a memory-mapped cache, then torch Datasets for the
-detector (letterboxed images + boxes), the 2D keypoint model and the RGB-D keypoint model."""
+detector (letterboxed images + boxes), the 2D keypoint model and the RGB-D keypoint model.
+
+The split is read with the service's BOP reader (``service.eval.bop_io``); pose-model crops are
+the service's (``training.crops``)."""
 
 from __future__ import annotations
 
@@ -13,20 +16,51 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from training.bop_io import load_split, read_depth_mm, read_rgb
-from training.crops import box_points, crop_square, crop_window, normalise
+from service.eval.bop_io import BopDataset
+from service.pipeline.preprocess import crop_and_resize, crop_window
+from training.crops import box_points, normalise, xyxy_from_xywh
 from training.lmo import OBJ_IDS, all_keypoints_mm, models_info
 
-INST_DTYPE = np.dtype([("frame", "i4"), ("k", "i4"), ("cls", "i4"), ("R", "f8", (9,)),
-                       ("t_mm", "f8", (3,)), ("bbox_visib", "f4", (4,)), ("visib", "f4"),
-                       ("px_visib", "i4")])
+INST_DTYPE = np.dtype(
+    [
+        ("frame", "i4"),
+        ("k", "i4"),
+        ("cls", "i4"),
+        ("R", "f8", (9,)),
+        ("t_mm", "f8", (3,)),
+        ("bbox_visib", "f4", (4,)),
+        ("visib", "f4"),
+        ("px_visib", "i4"),
+    ]
+)
+
+
+def open_split(split_dir: str | Path) -> BopDataset:
+    """A BOP split folder (DIR/<split>) as the service's reader sees it; its models are not read."""
+    split_dir = Path(split_dir)
+    models = split_dir.parent / "models_eval"
+    return BopDataset(root=split_dir, split_dir=split_dir, models_dir=models)
+
+
+def split_frames(ds: BopDataset) -> list[tuple[int, int]]:
+    """(scene_id, im_id) of every frame, sorted."""
+    return [(s, i) for s in ds.scene_ids for i in ds.image_ids(s)]
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """uint8 [H,W,3] RGB of an image file."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise FileNotFoundError(path)
+    return bgr[..., ::-1].copy()
 
 
 def build_cache(split_dir: str | Path, cache_dir: str | Path) -> Path:
     """Decode a BOP split once into .npy arrays (rgb, depth_mm, inst label maps, K, instances)."""
     split_dir, cache_dir = Path(split_dir), Path(cache_dir)
     done = cache_dir / "done.json"
-    frames = load_split(split_dir)
+    ds = open_split(split_dir)
+    frames = split_frames(ds)
     if done.exists() and json.loads(done.read_text()).get("frames") == len(frames):
         return cache_dir
     cache_dir.mkdir(parents=True, exist_ok=True)
@@ -37,18 +71,31 @@ def build_cache(split_dir: str | Path, cache_dir: str | Path) -> Path:
     Ks = np.zeros((n, 3, 3), np.float64)
     rows = []
     t0 = time.time()
-    for i, fr in enumerate(frames):
-        rgb[i] = read_rgb(fr)
-        depth[i] = np.round(read_depth_mm(fr)).astype(np.uint16)
+    for i, (scene_id, im_id) in enumerate(frames):
+        rgb[i] = read_rgb(ds.rgb_path(scene_id, im_id))
+        depth_mm = ds.depth_mm(scene_id, im_id)
+        if depth_mm is None:
+            raise FileNotFoundError(f"{ds.scene_dir(scene_id)}: no depth image {im_id}")
+        depth[i] = np.round(depth_mm).astype(np.uint16)
         lab = np.zeros((480, 640), np.uint8)
-        for k, ins in enumerate(fr.instances):
-            m = cv2.imread(str(ins.mask_path), cv2.IMREAD_GRAYSCALE) > 127
+        for k, ins in enumerate(ds.gt(scene_id, im_id)):
+            mask_path = ds.mask_visib_path(scene_id, im_id, k)
+            m = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE) > 127
             lab[m] = k + 1
-            rows.append((i, k, OBJ_IDS.index(ins.obj_id), ins.R_cam_from_obj.reshape(-1),
-                         ins.t_cam_from_obj_mm, np.array(ins.bbox_visib, np.float32),
-                         ins.visib_fract, ins.px_count_visib))
+            rows.append(
+                (
+                    i,
+                    k,
+                    OBJ_IDS.index(ins.obj_id),
+                    ins.R_cam_from_obj.reshape(-1),
+                    ins.t_cam_from_obj_mm,
+                    np.array(ins.bbox_visib or (0, 0, 0, 0), np.float32),
+                    ins.visib_fract,
+                    ins.px_count_visib or 0,
+                )
+            )
         inst[i] = lab
-        Ks[i] = fr.K
+        Ks[i] = ds.K(scene_id, im_id)
         if i % 500 == 0:
             print(f"[cache] {split_dir}: {i}/{n} ({time.time() - t0:.0f} s)", file=sys.stderr)
     np.save(cache_dir / "K.npy", Ks)
@@ -91,8 +138,15 @@ def color_jitter(rng: np.random.Generator, img: np.ndarray) -> np.ndarray:
 class DetectorSet(Dataset):
     """Letterboxed, randomly scaled/shifted images with their visible boxes (input pixels)."""
 
-    def __init__(self, cache: Cache, input_hw: tuple[int, int], augment: bool, seed: int = 0,
-                 min_visib: float = 0.1, min_px: int = 30) -> None:
+    def __init__(
+        self,
+        cache: Cache,
+        input_hw: tuple[int, int],
+        augment: bool,
+        seed: int = 0,
+        min_visib: float = 0.1,
+        min_px: int = 30,
+    ) -> None:
         self.c, self.hw, self.augment, self.seed = cache, input_hw, augment, seed
         ins = cache.instances
         keep = (ins["visib"] >= min_visib) & (ins["px_visib"] >= min_px)
@@ -111,11 +165,21 @@ class DetectorSet(Dataset):
             a = rng.uniform(0.75, 1.3)
             h, w = self.hw
             cx, cy = w / 2, h / 2
-            A = np.array([[a, 0, (1 - a) * cx + rng.uniform(-0.15, 0.15) * w],
-                          [0, a, (1 - a) * cy + rng.uniform(-0.15, 0.15) * h], [0, 0, 1]])
+            A = np.array(
+                [
+                    [a, 0, (1 - a) * cx + rng.uniform(-0.15, 0.15) * w],
+                    [0, a, (1 - a) * cy + rng.uniform(-0.15, 0.15) * h],
+                    [0, 0, 1],
+                ]
+            )
             M = (A @ np.vstack([M, [0, 0, 1]]))[:2]
-        img = cv2.warpAffine(np.asarray(self.c.rgb[i]), M, (self.hw[1], self.hw[0]),
-                             flags=cv2.INTER_LINEAR, borderValue=(114, 114, 114))
+        img = cv2.warpAffine(
+            np.asarray(self.c.rgb[i]),
+            M,
+            (self.hw[1], self.hw[0]),
+            flags=cv2.INTER_LINEAR,
+            borderValue=(114, 114, 114),
+        )
         if self.augment:
             img = color_jitter(rng, img)
         boxes = []
@@ -134,16 +198,17 @@ def collate_detector(batch: list) -> tuple[torch.Tensor, list[torch.Tensor]]:
     return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
 
 
-def jitter_box(rng: np.random.Generator, box: np.ndarray, amount: float) -> np.ndarray:
-    """Scale (each side) and shift a box (x, y, w, h) at random, as a detector might err."""
-    x, y, w, h = (float(v) for v in box)
-    cx, cy = x + w / 2, y + h / 2
+def jitter_box(rng: np.random.Generator, box_xyxy: np.ndarray, amount: float) -> np.ndarray:
+    """Scale (each side) and shift a box (x1, y1, x2, y2) at random, as a detector might err."""
+    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
+    w, h = x2 - x1, y2 - y1
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
     size = max(w, h)
     w2 = w * rng.uniform(1 - amount, 1 + amount)
     h2 = h * rng.uniform(1 - amount, 1 + amount)
     cx += rng.normal(0, amount * 0.5) * size
     cy += rng.normal(0, amount * 0.5) * size
-    return np.array([cx - w2 / 2, cy - h2 / 2, w2, h2])
+    return np.array([cx - w2 / 2, cy - h2 / 2, cx + w2 / 2, cy + h2 / 2])
 
 
 class PoseSet(Dataset):
@@ -153,20 +218,31 @@ class PoseSet(Dataset):
     under the object's symmetry, equal to kp2d for non-symmetric objects), with mask_size the
     visible mask of the crop [mask_size, mask_size] (float 0/1); with num_points also kp3d [K,3]
     metres minus the point centroid (and kp3d_sym), points [N,3], point_on_obj [N] (float 0/1).
+    Keypoints come from the LM-O models_info of ``lmo_dir`` (see ``training.lmo``).
     """
 
-    def __init__(self, cache: Cache, size: int, padding: float, num_points: int, augment: bool,
-                 seed: int = 0, min_visib: float = 0.2, jitter: float = 0.15,
-                 mask_size: int = 0) -> None:
+    def __init__(
+        self,
+        cache: Cache,
+        size: int,
+        padding: float,
+        num_points: int,
+        augment: bool,
+        seed: int = 0,
+        min_visib: float = 0.2,
+        jitter: float = 0.15,
+        mask_size: int = 0,
+        lmo_dir: str | Path | None = None,
+    ) -> None:
         self.c, self.size, self.pad, self.n = cache, size, padding, num_points
         self.mask_size = mask_size
         self.augment, self.seed, self.jitter = augment, seed, jitter
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
-        self.kp_mm = all_keypoints_mm().astype(np.float64)
+        self.kp_mm = all_keypoints_mm(lmo_dir).astype(np.float64)
         # keypoints under each object's first discrete symmetry (itself when there is none): the
         # losses take the nearer of the two, so symmetric objects have one well-defined target
-        info = models_info()
+        info = models_info(lmo_dir)
         self.kp_sym_mm = self.kp_mm.copy()
         for ci, o in enumerate(OBJ_IDS):
             syms = info[o].get("symmetries_discrete", [])
@@ -182,29 +258,28 @@ class PoseSet(Dataset):
         row = self.rows[i]
         rng = np.random.default_rng([self.seed, self.epoch, i])
         f = int(row["frame"])
-        box = row["bbox_visib"].astype(np.float64)
+        box = xyxy_from_xywh(row["bbox_visib"])
         if self.augment:
             box = jitter_box(rng, box, self.jitter)
         win = crop_window(box, self.pad)
         rgb = np.asarray(self.c.rgb[f])
-        crop = crop_square(rgb, win, self.size)
+        crop = crop_and_resize(rgb, win, self.size)
         if self.augment:
             crop = color_jitter(rng, crop)
         K = self.c.K[f]
         R = row["R"].reshape(3, 3)
-        out = {"image": torch.from_numpy(normalise(crop)),
-               "cls": torch.tensor(int(row["cls"]))}
+        out = {"image": torch.from_numpy(normalise(crop)), "cls": torch.tensor(int(row["cls"]))}
         kp_cam = {}
         for suffix, kps in (("", self.kp_mm), ("_sym", self.kp_sym_mm)):
             kp_cam_mm = kps[row["cls"]] @ R.T + row["t_mm"]
             uv = kp_cam_mm @ K.T
             uv = uv[:, :2] / uv[:, 2:3]
-            kp2d = (uv - np.array(win[:2])) / win[2]
+            kp2d = win.to_crop_norm(uv)
             out["kp2d" + suffix] = torch.from_numpy(kp2d.astype(np.float32))
             kp_cam[suffix] = kp_cam_mm
         if self.mask_size:
             lab = (np.asarray(self.c.inst[f]) == row["k"] + 1).astype(np.uint8) * 255
-            m = crop_square(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
+            m = crop_and_resize(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
             out["mask"] = torch.from_numpy((m > 127).astype(np.float32))
         if self.n > 0:
             depth = np.asarray(self.c.depth[f])

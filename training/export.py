@@ -18,9 +18,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from training.nets import Detector
+from training.nets import build_detector
+from training.paths import CKPT_DIR, WEIGHTS_DIR
 from training.train_pose import build_model
-from training.trainer import CKPT_DIR, load_checkpoint
+from training.trainer import load_checkpoint
 
 
 def count_macs(model: nn.Module, inputs: tuple[torch.Tensor, ...]) -> int:
@@ -36,8 +37,11 @@ def count_macs(model: nn.Module, inputs: tuple[torch.Tensor, ...]) -> int:
         elif isinstance(mod, nn.Linear):
             total[0] += int(out.numel() // out.shape[0] * mod.in_features)
 
-    hs = [m.register_forward_hook(hook) for m in model.modules()
-          if isinstance(m, nn.Conv2d | nn.Conv1d | nn.Linear)]
+    hs = [
+        m.register_forward_hook(hook)
+        for m in model.modules()
+        if isinstance(m, nn.Conv2d | nn.Conv1d | nn.Linear)
+    ]
     with torch.no_grad():
         model(*[x[:1] for x in inputs])
     for h in hs:
@@ -60,17 +64,21 @@ def example_inputs(name: str, extra: dict, batch: int, seed: int = 0) -> dict[st
 
 
 def load_trained(name: str) -> tuple[nn.Module, dict]:
-    ck = torch.load(CKPT_DIR / f"{name}.pt", map_location="cpu", weights_only=False)
+    path = CKPT_DIR / f"{name}.pt"
+    if not path.exists():  # a fresh clone: the committed fp16 weights
+        path = WEIGHTS_DIR / f"{name}.fp16.pt"
+    ck = torch.load(path, map_location="cpu", weights_only=False)
     extra = ck["extra"]
     if name == "lmo-detector":
-        model: nn.Module = Detector(width=extra["width"])
+        model: nn.Module = build_detector(
+            extra.get("arch", "scratch"), extra["width"], pretrained=False
+        )
     else:
         kind = "kp2d" if name == "lmo-kp2d" else "kp3d"
         model = build_model(kind, extra.get("width"))
-    load_checkpoint(CKPT_DIR / f"{name}.pt", model)
+    load_checkpoint(path, model)
     model.eval()
-    return model, {**extra, "epochs": ck["epoch"], "wall_s": ck["wall_s"],
-                   "history": ck["history"]}
+    return model, {**extra, "epochs": ck["epoch"], "wall_s": ck["wall_s"], "history": ck["history"]}
 
 
 def _declare_output_shapes(path: Path, shapes: list[tuple[int, ...]]) -> None:
@@ -100,8 +108,16 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
     tmp = dest.with_suffix(".onnx.tmp")  # replaced atomically once checked: a serving store
     tens = tuple(torch.from_numpy(v) for v in inputs.values())
     dyn = {n: {0: "batch"} for n in in_names + out_names}
-    torch.onnx.export(model, tens, str(tmp), input_names=in_names, output_names=out_names,
-                      dynamic_axes=dyn, opset_version=17, dynamo=False)
+    torch.onnx.export(
+        model,
+        tens,
+        str(tmp),
+        input_names=in_names,
+        output_names=out_names,
+        dynamic_axes=dyn,
+        opset_version=17,
+        dynamo=False,
+    )
     with torch.no_grad():
         ref = model(*tens)
     ref = ref if isinstance(ref, tuple) else (ref,)
@@ -123,10 +139,15 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
         timings[str(b)] = float(np.median(ts))
     os.replace(tmp, dest)
     info = {
-        "name": name, "file": str(dest), "size_bytes": dest.stat().st_size,
+        "name": name,
+        "file": str(dest),
+        "size_bytes": dest.stat().st_size,
         "params": int(sum(p.numel() for p in model.parameters())),
-        "macs": count_macs(model, tens), "max_abs_diff": diff, "ort_ms": timings,
-        "ort_threads": threads, "inputs": {k: list(v.shape[1:]) for k, v in inputs.items()},
+        "macs": count_macs(model, tens),
+        "max_abs_diff": diff,
+        "ort_ms": timings,
+        "ort_threads": threads,
+        "inputs": {k: list(v.shape[1:]) for k, v in inputs.items()},
         "outputs": {n: list(o.shape[1:]) for n, o in zip(out_names, got, strict=True)},
         **{k: v for k, v in extra.items() if k != "history"},
         "final_losses": extra["history"][-1] if extra["history"] else {},
@@ -145,8 +166,14 @@ def main(argv: list[str] | None = None) -> None:
     names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d"]
     for n in names:
         info = export_one(n, Path(a.store), a.threads)
-        print(json.dumps({k: info[k] for k in ("name", "size_bytes", "params", "macs",
-                                                 "max_abs_diff", "ort_ms")}))
+        print(
+            json.dumps(
+                {
+                    k: info[k]
+                    for k in ("name", "size_bytes", "params", "macs", "max_abs_diff", "ort_ms")
+                }
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -1,11 +1,13 @@
 """Synthetic RGB-D frames of the eight LM-O objects in BOP format.
 
     python -m training.generate --out DIR --split train --frames N --seed S [--workers W]
+                                [--lmo-dir DIR]
 
 Each frame f is generated from its own random stream ``default_rng([seed, f])`` so the output
 is deterministic by seed whatever the number of workers. Frames are grouped into scenes of
 ``--frames-per-scene`` images (each frame is a new random layout; the scene folder is only a
-BOP container).
+BOP container). ``DIR/models_eval`` gets a copy of the LM-O evaluation models, so ``DIR`` is a
+complete BOP dataset (``sextant eval --dataset DIR --split S`` scores it).
 """
 
 from __future__ import annotations
@@ -17,12 +19,12 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from training import scene as sc
-from training.bop_io import bbox_of, write_json
-from training.lmo import OBJ_IDS, camera_K, load_camera, load_mesh, models_info
+from training.bop_write import Annotation, SceneWriter, copy_models
+from training.lmo import OBJ_IDS, add_lmo_dir_arg, camera_K, load_camera, load_mesh, models_info
+from training.photos import photo_background, photo_texture
 from training.render import Draw, Light, Renderer
 from training.sensor import kinect_depth, rgb_artefacts
 from training.textures import random_background, random_texture
@@ -31,33 +33,51 @@ WIDTH, HEIGHT = 640, 480
 N_DISTRACTOR_MESHES = 12
 # clutter profiles: (table spread radius range m, disc packing factor, floating occluder prob.)
 CLUTTER = {"sparse": ((0.15, 0.35), 0.8, 0.15), "dense": ((0.1, 0.3), 0.6, 0.3)}
+# --photos: which photo pool (training.photos) gives table surfaces and backgrounds; "train"
+# mixes photos (this share of frames) with procedural textures, "shift" uses only the held-out
+# photos and another set of distractor shapes (the domain-shift split)
+PHOTOS = ("none", "train", "shift")
+PHOTO_SHARE = 0.6
+DISTRACTOR_SEEDS = {"none": 12345, "train": 12345, "shift": 777}
 
 
 class FrameGenerator:
     """Owns one GL context with the LM-O meshes, a table and distractor primitives."""
 
-    def __init__(self, clutter: str = "dense") -> None:
+    def __init__(
+        self, clutter: str = "dense", lmo_dir: str | Path | None = None, photos: str = "none"
+    ) -> None:
         if clutter not in CLUTTER:
             raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
+        if photos not in PHOTOS:
+            raise ValueError(f"photos must be one of {PHOTOS}, got {photos!r}")
         self.spread_range, self.packing, self.p_float = CLUTTER[clutter]
-        cam = load_camera()
+        self.photos = photos
+        cam = load_camera(lmo_dir)
         self.K = camera_K(cam)
         self.r = Renderer(WIDTH, HEIGHT, self.K)
         self.pts_obj_m: dict[int, np.ndarray] = {}
-        info = models_info()
+        info = models_info(lmo_dir)
         self.radius_m = {o: info[o]["diameter"] / 2000.0 for o in OBJ_IDS}
         for o in OBJ_IDS:
-            m = load_mesh(o)
-            self.r.add_mesh(f"obj{o}", m.pts_obj_mm, m.faces, m.normals, m.colors)
-            self.pts_obj_m[o] = m.pts_obj_mm[:: max(1, len(m.pts_obj_mm) // 2000)] / 1000.0
+            m = load_mesh(o, lmo_dir)
+            self.r.add_ply_mesh(f"obj{o}", m)
+            pts_mm = m.vertices_mm.astype(np.float32)
+            self.pts_obj_m[o] = pts_mm[:: max(1, len(pts_mm) // 2000)] / 1000.0
         # table: a 4 m square, uv repeating every 0.4-ish m
         half = 2.0
         pts = np.array([[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]])
         uvs = (pts[:, :2] + half) * 2.5
-        self.r.add_mesh("table", pts * 1000, np.array([[0, 1, 2], [0, 2, 3]]),
-                        np.tile([0, 0, 1.0], (4, 1)), np.ones((4, 3)), uvs)
+        self.r.add_mesh(
+            "table",
+            pts * 1000,
+            np.array([[0, 1, 2], [0, 2, 3]]),
+            np.tile([0, 0, 1.0], (4, 1)),
+            np.ones((4, 3)),
+            uvs,
+        )
         # distractor primitives of unit-ish size (scaled per draw via Draw.scale = 1)
-        drng = np.random.default_rng(12345)
+        drng = np.random.default_rng(DISTRACTOR_SEEDS[photos])
         self.distractors: list[tuple[str, np.ndarray]] = []
         for i in range(N_DISTRACTOR_MESHES):
             kind = ("box", "sphere", "cylinder")[i % 3]
@@ -80,10 +100,17 @@ class FrameGenerator:
         spread = rng.uniform(*self.spread_range)
         radii = [self.radius_m[o] for o in obj_ids] + [0.06] * n_dis
         xys = sc.place_discs(rng, radii, spread, self.packing)
-        self.r.add_texture("table", random_texture(rng))
-        draws: list[Draw] = [Draw("table", cam.R_cam_from_world, cam.t_cam_from_world_m, 0,
-                                  color_gain=tuple(rng.uniform(0.7, 1.2, size=3)),
-                                  texture_key="table")]
+        self.r.add_texture("table", self._surface(rng))
+        draws: list[Draw] = [
+            Draw(
+                "table",
+                cam.R_cam_from_world,
+                cam.t_cam_from_world_m,
+                0,
+                color_gain=tuple(rng.uniform(0.7, 1.2, size=3)),
+                texture_key="table",
+            )
+        ]
         gts = []
         K = self.K
         for k, o in enumerate(obj_ids):
@@ -97,9 +124,18 @@ class FrameGenerator:
             u, v = uvw[:2] / uvw[2]
             if t_c[2] < 0.25 or not (0 <= u < WIDTH and 0 <= v < HEIGHT):
                 continue
-            gain = rng.uniform(0.8, 1.2, size=3) * rng.uniform(0.75, 1.25)
-            draws.append(Draw(f"obj{o}", R_c, t_c, len(gts) + 1, color_gain=tuple(gain),
-                              color_offset=tuple(rng.uniform(-0.04, 0.04, size=3))))
+            # brightness varies freely; hue only a little (a white can stays white)
+            gain = rng.uniform(0.94, 1.06, size=3) * rng.uniform(0.75, 1.25)
+            draws.append(
+                Draw(
+                    f"obj{o}",
+                    R_c,
+                    t_c,
+                    len(gts) + 1,
+                    color_gain=tuple(gain),
+                    color_offset=tuple(rng.uniform(-0.04, 0.04, size=3)),
+                )
+            )
             gts.append((o, R_c, t_c))
         for j, di in enumerate(dis_idx):
             xy = xys[len(obj_ids) + j]
@@ -111,16 +147,26 @@ class FrameGenerator:
             if rng.uniform() < self.p_float:  # floating occluder nearer the camera
                 t_w = t_w + np.array([0, 0, rng.uniform(0.05, 0.25)])
             col = tuple(rng.uniform(0.05, 1.0, size=3))
-            draws.append(Draw(key, cam.R_cam_from_world @ R_w,
-                              cam.R_cam_from_world @ t_w + cam.t_cam_from_world_m, 100 + j,
-                              color_gain=col, scale=1.0))
+            draws.append(
+                Draw(
+                    key,
+                    cam.R_cam_from_world @ R_w,
+                    cam.R_cam_from_world @ t_w + cam.t_cam_from_world_m,
+                    100 + j,
+                    color_gain=col,
+                    scale=1.0,
+                )
+            )
         light_dir_world = np.array([*rng.normal(0, 0.6, size=2), -1.0])
-        light = Light(direction_cam=cam.R_cam_from_world @ light_dir_world,
-                      color=tuple(rng.uniform(0.85, 1.0, size=3) * rng.uniform(0.7, 1.4)),
-                      ambient=rng.uniform(0.15, 0.6), specular=rng.uniform(0.0, 0.6),
-                      shininess=rng.uniform(4, 64))
+        light = Light(
+            direction_cam=cam.R_cam_from_world @ light_dir_world,
+            color=tuple(rng.uniform(0.85, 1.0, size=3) * rng.uniform(0.7, 1.4)),
+            ambient=rng.uniform(0.15, 0.6),
+            specular=rng.uniform(0.0, 0.6),
+            shininess=rng.uniform(4, 64),
+        )
         rgb, depth_m, inst = self.r.render(draws, light)
-        bg = random_background(rng, WIDTH, HEIGHT)
+        bg = self._background(rng)
         empty = inst == 0
         empty &= depth_m == 0
         rgb = np.where(empty[..., None], bg, rgb)
@@ -131,66 +177,82 @@ class FrameGenerator:
             _, _, alone = self.r.render([draws[k + 1]], light, need_color=False)
             full = alone == k + 1
             visib = inst == k + 1
-            objs.append({"obj_id": o, "R": R_c, "t_mm": t_c * 1000.0, "mask_full": full,
-                         "mask_visib": visib})
+            objs.append(Annotation(o, R_c, t_c * 1000.0, mask_full=full, mask_visib=visib))
         return {"rgb": rgb, "depth_mm": depth_mm, "objects": objs}
 
+    def _use_photo(self, rng: np.random.Generator) -> bool:
+        # no draw at all without photos, so those splits stay as they were
+        if self.photos == "none":
+            return False
+        return self.photos == "shift" or rng.uniform() < PHOTO_SHARE
 
-def _scene_worker(args: tuple[str, str, int, int, int, int, str]) -> int:
-    out, split, seed, scene_id, first, count, clutter = args
+    def _surface(self, rng: np.random.Generator) -> np.ndarray:
+        tex = photo_texture(rng, self.photos) if self._use_photo(rng) else None
+        return tex if tex is not None else random_texture(rng)
+
+    def _background(self, rng: np.random.Generator) -> np.ndarray:
+        bg = photo_background(rng, self.photos, WIDTH, HEIGHT) if self._use_photo(rng) else None
+        return bg if bg is not None else random_background(rng, WIDTH, HEIGHT)
+
+
+def _scene_worker(args: tuple[str, str, int, int, int, int, str, str | None, str]) -> int:
+    out, split, seed, scene_id, first, count, clutter, lmo_dir, photos = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    gen = _WORKER.get(clutter)
+    gen = _WORKER.get((clutter, lmo_dir, photos))
     if gen is None:
-        gen = _WORKER[clutter] = FrameGenerator(clutter)
-    sdir = Path(out) / split / f"{scene_id:06d}"
-    for sub in ("rgb", "depth", "mask_visib"):
-        (sdir / sub).mkdir(parents=True, exist_ok=True)
-    cams, gts, infos = {}, {}, {}
-    K = gen.K
+        gen = _WORKER[(clutter, lmo_dir, photos)] = FrameGenerator(clutter, lmo_dir, photos)
+    writer = SceneWriter(Path(out) / split / f"{scene_id:06d}")
     for im_id in range(count):
-        f = first + im_id
-        rng = np.random.default_rng([seed, f])
+        rng = np.random.default_rng([seed, first + im_id])
         fr = gen.make(rng)
         quality = int(rng.integers(60, 96))
-        cv2.imwrite(str(sdir / "rgb" / f"{im_id:06d}.jpg"), fr["rgb"][..., ::-1],
-                    [cv2.IMWRITE_JPEG_QUALITY, quality])
-        cv2.imwrite(str(sdir / "depth" / f"{im_id:06d}.png"), fr["depth_mm"])
-        valid = fr["depth_mm"] > 0
-        cams[str(im_id)] = {"cam_K": K.reshape(-1).tolist(), "depth_scale": 1.0}
-        gts[str(im_id)], infos[str(im_id)] = [], []
-        for k, ob in enumerate(fr["objects"]):
-            cv2.imwrite(str(sdir / "mask_visib" / f"{im_id:06d}_{k:06d}.png"),
-                        ob["mask_visib"].astype(np.uint8) * 255)
-            n_all = int(ob["mask_full"].sum())
-            n_vis = int(ob["mask_visib"].sum())
-            gts[str(im_id)].append({"cam_R_m2c": ob["R"].reshape(-1).tolist(),
-                                    "cam_t_m2c": ob["t_mm"].tolist(), "obj_id": ob["obj_id"]})
-            infos[str(im_id)].append({
-                "bbox_obj": list(bbox_of(ob["mask_full"])),
-                "bbox_visib": list(bbox_of(ob["mask_visib"])),
-                "px_count_all": n_all, "px_count_visib": n_vis,
-                "px_count_valid": int((ob["mask_visib"] & valid).sum()),
-                "visib_fract": float(n_vis / n_all) if n_all else 0.0})
-    write_json(sdir / "scene_camera.json", cams)
-    write_json(sdir / "scene_gt.json", gts)
-    write_json(sdir / "scene_gt_info.json", infos)
+        writer.add(im_id, fr["rgb"], fr["depth_mm"], gen.K, fr["objects"], quality)
+    writer.close()
     return count
 
 
-_WORKER: dict[str, FrameGenerator] = {}
+_WORKER: dict[tuple[str, str | None, str], FrameGenerator] = {}
 
 
-def generate(out: str | Path, split: str, frames: int, seed: int, workers: int = 1,
-             frames_per_scene: int = 100, clutter: str = "dense") -> None:
-    """Write ``frames`` frames to ``out/split`` (BOP layout), printing progress to stderr."""
+def generate(
+    out: str | Path,
+    split: str,
+    frames: int,
+    seed: int,
+    workers: int = 1,
+    frames_per_scene: int = 100,
+    clutter: str = "dense",
+    lmo_dir: str | Path | None = None,
+    photos: str = "none",
+) -> None:
+    """Write ``frames`` frames to ``out/split`` (BOP layout) and the evaluation models to
+    ``out/models_eval``, printing progress to stderr. ``lmo_dir``: see ``training.lmo``;
+    ``photos``: see ``PHOTOS``. Scenes an earlier run finished are kept (resumable)."""
     if clutter not in CLUTTER:
         raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
+    copy_models(out, lmo_dir)
+    root = None if lmo_dir is None else str(lmo_dir)
     jobs = []
+    skipped = 0
     for s, first in enumerate(range(0, frames, frames_per_scene)):
-        jobs.append((str(out), split, seed, s, first, min(frames_per_scene, frames - first),
-                     clutter))
+        if (Path(out) / split / f"{s:06d}" / "scene_gt_info.json").exists():
+            skipped += min(frames_per_scene, frames - first)  # written by an earlier run
+            continue
+        jobs.append(
+            (
+                str(out),
+                split,
+                seed,
+                s,
+                first,
+                min(frames_per_scene, frames - first),
+                clutter,
+                root,
+                photos,
+            )
+        )
     t0 = time.time()
-    done = 0
+    done = skipped
     if workers <= 1:
         results = map(_scene_worker, jobs)
     else:
@@ -198,9 +260,12 @@ def generate(out: str | Path, split: str, frames: int, seed: int, workers: int =
         results = pool.imap_unordered(_scene_worker, jobs)
     for n in results:
         done += n
-        rate = done / (time.time() - t0)
-        print(f"[generate] {split}: {done}/{frames} frames ({rate:.1f} frames/s)",
-              file=sys.stderr, flush=True)
+        rate = (done - skipped) / (time.time() - t0)
+        print(
+            f"[generate] {split}: {done}/{frames} frames ({rate:.1f} frames/s)",
+            file=sys.stderr,
+            flush=True,
+        )
     if workers > 1:
         pool.close()
         pool.join()
@@ -214,11 +279,34 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--frames-per-scene", type=int, default=100)
-    ap.add_argument("--clutter", choices=sorted(CLUTTER), default="dense",
-                    help="dense: touching, mutually occluding objects (LM-O-like); sparse: "
-                         "objects mostly apart")
+    ap.add_argument(
+        "--clutter",
+        choices=sorted(CLUTTER),
+        default="dense",
+        help="dense: touching, mutually occluding objects (LM-O-like); sparse: "
+        "objects mostly apart",
+    )
+    ap.add_argument(
+        "--photos",
+        choices=PHOTOS,
+        default="none",
+        help="table surfaces and backgrounds from real photographs (training.photos): train = "
+        f"{PHOTO_SHARE * 100:.0f}%% of the frames from the training pool, shift = the "
+        "held-out pool only (and other distractor shapes): the domain-shift split",
+    )
+    add_lmo_dir_arg(ap, " (camera.json, models/, models_eval/)")
     a = ap.parse_args(argv)
-    generate(a.out, a.split, a.frames, a.seed, a.workers, a.frames_per_scene, a.clutter)
+    generate(
+        a.out,
+        a.split,
+        a.frames,
+        a.seed,
+        a.workers,
+        a.frames_per_scene,
+        a.clutter,
+        a.lmo_dir,
+        a.photos,
+    )
 
 
 if __name__ == "__main__":

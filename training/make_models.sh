@@ -87,6 +87,8 @@ fi
 
 "$PY" -m training.export --store model_store
 "$PY" -m training.build_store --store model_store
+# evaluation: `sextant eval --pipeline` for lmo-rgb and lmo-rgbd (the service's pipeline and
+# scoring, in process), plus the detector recall; reports under training/checkpoints/eval*/
 "$PY" -m training.evaluate --data "$DATA" --split test --frames "$TEST_FRAMES" --store model_store
 "$PY" -m training.evaluate --data "$DATA" --split test_dense --frames "$DENSE_TEST_FRAMES" \
   --store model_store --out training/checkpoints/eval_dense.json

@@ -1,6 +1,6 @@
 """Write MODEL_CARD.md of each bundled model from its export record and the evaluation.
 
-    python -m training.model_cards [--store model_store] [--eval training/checkpoints/eval.json]
+python -m training.model_cards [--store model_store] [--eval training/checkpoints/eval.json]
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ ARCH = {
         "input px train the stride-8 head, > 40 px the stride-16 head. The exported graph "
         "decodes to the raw YOLOv8 layout `[B, 4 + 8, A]` (cx, cy, w, h in input pixels, "
         "sigmoid class scores); A = stride-8 cells then stride-16 cells, row-major. Trained on "
-        "the visible boxes (`bbox_visib`) of instances with visib_fract >= 0.1."),
+        "the visible boxes (`bbox_visib`) of instances with visib_fract >= 0.1."
+    ),
     "lmo-kp2d": (
         "Encoder-decoder CNN on the square RGB crop (64 px). At every cell of a stride-4 map "
         "(16 x 16) it predicts, per class, an offset to each of the 9 keypoints (8 BOP box "
@@ -31,7 +32,8 @@ ARCH = {
         "`confidence = exp(-spread / 0.05)` with spread the weighted standard deviation of the "
         "votes. Losses: smooth L1 on keypoints and on the votes of object cells, BCE on the mask."
         " Trained on crops of ground-truth visible boxes jittered by +-15% (scale, shift) so it "
-        "tolerates detector boxes."),
+        "tolerates detector boxes."
+    ),
     "lmo-kp3d": (
         "RGB-D keypoint voter (PVN3D / DON6D style). A PointNet (per-point MLP + max-pooled "
         "global feature) over the `points` [B,256,3] (metres, minus their centroid) fused with a "
@@ -40,83 +42,118 @@ ARCH = {
         "Keypoints = weighted mean of the votes, relative to the centroid, so the translation is "
         "the point centroid plus a predicted residual. `confidence` [B,8,9] is a sigmoid head "
         "trained to predict exp(-error / 1 cm). Losses: smooth L1 (cm) on keypoints and on the "
-        "votes of object points, BCE on the point mask. Trained on jittered ground-truth boxes."),
+        "votes of object points, BCE on the point mask. Trained on jittered ground-truth boxes."
+    ),
 }
 
-PIPE = {"lmo-detector": "lmo-rgb and lmo-rgbd", "lmo-kp2d": "lmo-rgb (default; PnP)",
-        "lmo-kp3d": "lmo-rgbd (Kabsch)"}
+PIPE = {
+    "lmo-detector": "lmo-rgb and lmo-rgbd",
+    "lmo-kp2d": "lmo-rgb (default; PnP)",
+    "lmo-kp3d": "lmo-rgbd (Kabsch)",
+}
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}
-MODULE = {"lmo-detector": "training.train_detector", "lmo-kp2d": "training.train_pose --kind kp2d",
-          "lmo-kp3d": "training.train_pose --kind kp3d"}
+MODULE = {
+    "lmo-detector": "training.train_detector",
+    "lmo-kp2d": "training.train_pose --kind kp2d",
+    "lmo-kp3d": "training.train_pose --kind kp3d",
+}
 
 
 def train_commands(name: str) -> str:
     """The two training rounds of a model, as training/make_models.sh runs them."""
     m = MODULE[name]
-    return (f"round 1 `python -m {m} --split train --epochs {R1_EPOCHS[name]} --threads 1 "
-            f"--resume`, round 2 `python -m {m} --split train --split train_dense --epochs 1000 "
-            "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`, round 3 the "
-            "same with `--lr 3e-4 --max-minutes 13 --anneal-minutes 12.5`")
+    return (
+        f"round 1 `python -m {m} --split train --epochs {R1_EPOCHS[name]} --threads 1 "
+        f"--resume`, round 2 `python -m {m} --split train --split train_dense --epochs 1000 "
+        "--lr 1e-3 --max-minutes 62 --anneal-minutes 61 --threads 1 --resume`, round 3 the "
+        "same with `--lr 3e-4 --max-minutes 13 --anneal-minutes 12.5`"
+    )
 
 
-def card(name: str, rec: dict, ev: dict | None, data_note: str,
-         ev_dense: dict | None = None) -> str:
+def card(
+    name: str, rec: dict, ev: dict | None, data_note: str, ev_dense: dict | None = None
+) -> str:
     ms = rec["ort_ms"]
     lines = [
-        f"# {name}", "",
+        f"# {name}",
+        "",
         f"Bundled model of the {PIPE[name]} pipeline(s), for the eight LM-O objects "
         "(class index -> object id 1, 5, 6, 8, 9, 10, 11, 12: ape, can, cat, driller, duck, "
         "eggbox, glue, holepuncher). Contract: docs/model-contracts.md; manifest: "
-        "`manifest.json` beside this file.", "",
-        "## Architecture", "", ARCH[name], "",
-        f"- Parameters: {rec['params']:,}", f"- Compute: {rec['macs'] / 1e6:.0f} M multiply-adds "
+        "`manifest.json` beside this file.",
+        "",
+        "## Architecture",
+        "",
+        ARCH[name],
+        "",
+        f"- Parameters: {rec['params']:,}",
+        f"- Compute: {rec['macs'] / 1e6:.0f} M multiply-adds "
         f"(~{2 * rec['macs'] / 1e9:.2f} GFLOPs) per sample",
-        "- Inputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
-                                  for k, v in rec["inputs"].items()),
-        "- Outputs: " + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]"
-                                   for k, v in rec["outputs"].items()),
+        "- Inputs: "
+        + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]" for k, v in rec["inputs"].items()),
+        "- Outputs: "
+        + ", ".join(f"`{k}` [B,{','.join(map(str, v))}]" for k, v in rec["outputs"].items()),
         f"- ONNX opset 17, dynamic batch axis, {rec['size_bytes'] / 1e6:.1f} MB; onnxruntime vs "
-        f"torch on fixed random inputs (batch 4): max abs diff {rec['max_abs_diff']:.2e}", "",
-        "## Training", "",
+        f"torch on fixed random inputs (batch 4): max abs diff {rec['max_abs_diff']:.2e}",
+        "",
+        "## Training",
+        "",
         f"- Data: synthetic RGB-D frames of `training/generate.py` ({data_note}); "
         f"{rec.get('frames', '?')} frames"
         + (f", {rec['crops']} object crops" if "crops" in rec else "")
         + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
         f"- Epochs: {rec['epochs']}; wall time {rec['wall_s'] / 60:.0f} min on 1-2 shared CPU "
         "cores (torch 2.13 CPU), AdamW, cosine learning rate.",
-        "- Final epoch losses: " + ", ".join(f"{k} {v:.4f}"
-                                             for k, v in rec.get("final_losses", {}).items()),
+        "- Final epoch losses: "
+        + ", ".join(f"{k} {v:.4f}" for k, v in rec.get("final_losses", {}).items()),
         "- Reproduce: `bash training/make_models.sh` (all models; it generates the splits), or "
         f"this model alone: {train_commands(name)}, then `python -m training.export --only "
-        f"{name}` and `python -m training.build_store`.", "",
-        "## Cost (onnxruntime, CPU)", "",
+        f"{name}` and `python -m training.build_store`.",
+        "",
+        "## Cost (onnxruntime, CPU)",
+        "",
         f"Median latency of one `run` on this machine (2 CPU cores shared with other work, "
         f"intra_op_num_threads={rec['ort_threads']}; random inputs, after one warm-up run):",
         "",
-        "| batch 1 | batch 8 | batch 32 |", "|---|---|---|",
-        f"| {ms['1']:.1f} ms | {ms['8']:.1f} ms | {ms['32']:.1f} ms |", "",
-        "## Accuracy", "",
+        "| batch 1 | batch 8 | batch 32 |",
+        "|---|---|---|",
+        f"| {ms['1']:.1f} ms | {ms['8']:.1f} ms | {ms['32']:.1f} ms |",
+        "",
+        "## Accuracy",
+        "",
     ]
     if ev is None:
         lines.append("Not evaluated yet.")
     else:
-        lines += [markdown(ev), "",
-                  "ADD(-S) < 0.1 d: fraction of target instances whose pose has an ADD error "
-                  "(ADD-S for eggbox and glue) below 10% of the object diameter; a missed "
-                  "detection or failed solve counts as a failure in the detector-box rows. "
-                  "The GT-box rows run the pose model on the ground-truth visible box, "
-                  "isolating the pose model.", "",
-                  f"Command: `{ev.get('command', 'python -m training.evaluate')}` "
-                  f"({ev.get('wall_s', 0) / 60:.0f} min).", "",
-                  "These are figures on held-out synthetic frames from the same generator, not "
-                  "on real LM-O photographs; expect lower accuracy on real images (domain gap)."]
+        lines += [
+            markdown(ev),
+            "",
+            "ADD(-S) < 0.1 d: fraction of target instances whose pose has an ADD error "
+            "(ADD-S for eggbox and glue) below 10% of the object diameter; a missed "
+            "detection or failed solve counts as a failure. Detector recall: fraction of "
+            "target instances whose visible box the detection box of a returned pose "
+            "overlaps with IoU >= 0.5. Both come from the service's own pipeline and "
+            "`service.eval`, so `sextant eval --pipeline NAME` reports the same figures.",
+            "",
+            f"Command: `{ev.get('command', 'python -m training.evaluate')}` "
+            f"({ev.get('wall_s', 0) / 60:.0f} min).",
+            "",
+            "These are figures on held-out synthetic frames from the same generator, not "
+            "on real LM-O photographs; expect lower accuracy on real images (domain gap).",
+        ]
     if ev_dense is not None:
-        lines += ["", "### Dense clutter (more occlusion)", "",
-                  "The same on split `test_dense` (`--clutter dense`, seed 5): objects touching "
-                  "and occluding each other, closer to LM-O's clutter.", "",
-                  markdown(ev_dense), "",
-                  f"Command: `{ev_dense.get('command', 'python -m training.evaluate')}`."]
+        lines += [
+            "",
+            "### Dense clutter (more occlusion)",
+            "",
+            "The same on split `test_dense` (`--clutter dense`, seed 5): objects touching "
+            "and occluding each other, closer to LM-O's clutter.",
+            "",
+            markdown(ev_dense),
+            "",
+            f"Command: `{ev_dense.get('command', 'python -m training.evaluate')}`.",
+        ]
     return "\n".join(lines) + "\n"
 
 
@@ -124,14 +161,17 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Write the bundled models' MODEL_CARD.md")
     ap.add_argument("--store", default="model_store")
     ap.add_argument("--eval", default=str(CKPT_DIR / "eval.json"))
-    ap.add_argument("--data-note", default=(
-        "round 1: split `train`, 3000 frames, `--clutter sparse`, seed 0; round 2: `train` + "
-        "`train_dense`, 700 frames, `--clutter dense`, seed 2; in all"))
+    ap.add_argument(
+        "--data-note",
+        default=(
+            "round 1: split `train`, 3000 frames, `--clutter sparse`, seed 0; round 2: `train` + "
+            "`train_dense`, 700 frames, `--clutter dense`, seed 2; in all"
+        ),
+    )
     ap.add_argument("--eval-dense", default=str(CKPT_DIR / "eval_dense.json"))
     a = ap.parse_args(argv)
     ev = json.loads(Path(a.eval).read_text()) if Path(a.eval).exists() else None
-    ev_dense = (json.loads(Path(a.eval_dense).read_text())
-                if Path(a.eval_dense).exists() else None)
+    ev_dense = json.loads(Path(a.eval_dense).read_text()) if Path(a.eval_dense).exists() else None
     for name in ARCH:
         rec_path = CKPT_DIR / f"{name}.export.json"
         if not rec_path.exists():

@@ -7,13 +7,16 @@ import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
+from training.backbone import CHANNELS, TAP_8, TAP_16, TAP_32, MobileNetV2Features, freeze_until
+
 NUM_CLASSES = 8
 NUM_KP = 9
 
 
 def conv_bn(cin: int, cout: int, k: int = 3, s: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, s, k // 2, bias=False), nn.BatchNorm2d(cout),
-                         nn.ReLU(inplace=True))
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, s, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True)
+    )
 
 
 class Residual(nn.Module):
@@ -46,8 +49,8 @@ class Detector(nn.Module):
         super().__init__()
         w = width
         self.c = num_classes
-        self.stem = nn.Sequential(conv_bn(3, w // 2, 3, 2), stage(w // 2, w, 1))   # /4
-        self.s8 = stage(w, 2 * w, 2)       # /8
+        self.stem = nn.Sequential(conv_bn(3, w // 2, 3, 2), stage(w // 2, w, 1))  # /4
+        self.s8 = stage(w, 2 * w, 2)  # /8
         self.s16 = stage(2 * w, 4 * w, 2)  # /16
         self.s32 = stage(4 * w, 4 * w, 1)  # /32
         self.lat16 = conv_bn(8 * w, 3 * w, 1)
@@ -76,7 +79,7 @@ class Detector(nn.Module):
             gy = torch.arange(h, dtype=raw.dtype).view(1, h, 1).expand(1, h, w)
             gx = torch.arange(w, dtype=raw.dtype).view(1, 1, w).expand(1, h, w)
             cls = torch.sigmoid(raw[:, : self.c])
-            d = raw[:, self.c:]
+            d = raw[:, self.c :]
             cx = (gx + 0.5 + d[:, 0]) * s
             cy = (gy + 0.5 + d[:, 1]) * s
             bw = torch.exp(d[:, 2].clamp(max=6.0)) * s
@@ -84,6 +87,60 @@ class Detector(nn.Module):
             box = torch.stack([cx, cy, bw, bh], 1)
             outs.append(torch.cat([box, cls], 1).flatten(2))
         return torch.cat(outs, 2)
+
+
+class MobileDetector(Detector):
+    """The same heads and output contract as :class:`Detector` on an ImageNet-pretrained
+    MobileNetV2 (training.backbone) with a small top-down neck; ``features[0..frozen]`` keep
+    their ImageNet weights and statistics, the later blocks are fine-tuned."""
+
+    def __init__(
+        self,
+        num_classes: int = NUM_CLASSES,
+        width: int = 64,
+        frozen: int = TAP_16,
+        pretrained: bool = True,
+    ) -> None:
+        nn.Module.__init__(self)
+        w = width
+        self.c, self.frozen = num_classes, frozen
+        self.backbone = MobileNetV2Features()
+        if pretrained:
+            from training.backbone import load_imagenet
+
+            load_imagenet(self.backbone)
+        freeze_until(self.backbone, frozen)
+        self.lat32 = conv_bn(CHANNELS[TAP_32], 2 * w, 1)
+        self.lat16 = conv_bn(CHANNELS[TAP_16] + 2 * w, 2 * w, 1)
+        self.lat8 = conv_bn(CHANNELS[TAP_8] + 2 * w, w, 1)
+        self.p16 = Residual(2 * w)
+        self.p8 = Residual(w)
+        self.head16 = nn.Sequential(conv_bn(2 * w, 2 * w), nn.Conv2d(2 * w, num_classes + 4, 1))
+        self.head8 = nn.Sequential(conv_bn(w, w), nn.Conv2d(w, num_classes + 4, 1))
+        for head in (self.head8, self.head16):
+            nn.init.constant_(head[-1].bias[:num_classes], -4.0)
+            nn.init.zeros_(head[-1].bias[num_classes:])
+
+    def train(self, mode: bool = True) -> MobileDetector:
+        super().train(mode)
+        freeze_until(self.backbone, self.frozen)  # frozen BatchNorms keep ImageNet statistics
+        return self
+
+    def forward_raw(self, x: torch.Tensor) -> list[torch.Tensor]:
+        c8, c16, c32 = self.backbone.forward_taps(x)
+        top = F.interpolate(self.lat32(c32), size=c16.shape[-2:])
+        p16 = self.p16(self.lat16(torch.cat([c16, top], 1)))
+        p8 = self.p8(self.lat8(torch.cat([c8, F.interpolate(p16, size=c8.shape[-2:])], 1)))
+        return [self.head8(p8), self.head16(p16)]
+
+
+def build_detector(arch: str, width: int | None = None, pretrained: bool = True) -> Detector:
+    """``scratch``: the first bundled detector; ``mobilenetv2``: the pretrained one."""
+    if arch == "mobilenetv2":
+        return MobileDetector(width=width or 64, pretrained=pretrained)
+    if arch == "scratch":
+        return Detector(width=width or 32)
+    raise ValueError(f"unknown detector architecture {arch!r}")
 
 
 class Keypoints2D(nn.Module):
@@ -95,15 +152,16 @@ class Keypoints2D(nn.Module):
     exp(-spread / 0.05) of the weighted votes.
     """
 
-    def __init__(self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
-                 width: int = 16) -> None:
+    def __init__(
+        self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP, width: int = 16
+    ) -> None:
         super().__init__()
         w = width
         self.c, self.k, self.size = num_classes, num_kp, size
-        self.s2 = nn.Sequential(conv_bn(3, w, 3, 2), Residual(w))           # /2
-        self.s4 = stage(w, 2 * w, 1)                                           # /4
-        self.s8 = stage(2 * w, 4 * w, 2)                                       # /8
-        self.s16 = stage(4 * w, 6 * w, 2)                                      # /16
+        self.s2 = nn.Sequential(conv_bn(3, w, 3, 2), Residual(w))  # /2
+        self.s4 = stage(w, 2 * w, 1)  # /4
+        self.s8 = stage(2 * w, 4 * w, 2)  # /8
+        self.s16 = stage(4 * w, 6 * w, 2)  # /16
         self.up8 = conv_bn(6 * w + 4 * w, 4 * w, 1)
         self.up4 = conv_bn(4 * w + 2 * w, 4 * w, 1)
         self.refine = Residual(4 * w)
@@ -115,8 +173,7 @@ class Keypoints2D(nn.Module):
         self.register_buffer("grid_x", centres.view(1, g).expand(g, g).reshape(1, 1, 1, -1))
         self.register_buffer("grid_y", centres.view(g, 1).expand(g, g).reshape(1, 1, 1, -1))
 
-    def forward_votes(self, image: torch.Tensor
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward_votes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(votes [B,C,K,M,2] crop-normalised, weights [B,C,M] summing to 1, seg [B,M]);
         M = (S/4)^2 cells, row-major."""
         f4 = self.s4(self.s2(image))
@@ -149,27 +206,39 @@ class Keypoints3D(nn.Module):
     with learned per-point weights, so translation = point centroid + a predicted residual.
     """
 
-    def __init__(self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP,
-                 width: int = 16) -> None:
+    def __init__(
+        self, size: int = 64, num_classes: int = NUM_CLASSES, num_kp: int = NUM_KP, width: int = 16
+    ) -> None:
         super().__init__()
         w = width
         self.c, self.k = num_classes, num_kp
-        self.rgb = nn.Sequential(conv_bn(3, w, 3, 2), stage(w, 2 * w, 1), stage(2 * w, 4 * w, 1),
-                                 stage(4 * w, 8 * w, 1), nn.AdaptiveAvgPool2d(1), nn.Flatten())
-        self.local = nn.Sequential(nn.Conv1d(3, 64, 1), nn.ReLU(inplace=True),
-                                   nn.Conv1d(64, 128, 1), nn.ReLU(inplace=True))
+        self.rgb = nn.Sequential(
+            conv_bn(3, w, 3, 2),
+            stage(w, 2 * w, 1),
+            stage(2 * w, 4 * w, 1),
+            stage(4 * w, 8 * w, 1),
+            nn.AdaptiveAvgPool2d(1),
+            nn.Flatten(),
+        )
+        self.local = nn.Sequential(
+            nn.Conv1d(3, 64, 1), nn.ReLU(inplace=True), nn.Conv1d(64, 128, 1), nn.ReLU(inplace=True)
+        )
         self.glob = nn.Sequential(nn.Conv1d(128, 256, 1), nn.ReLU(inplace=True))
         fused = 128 + 256 + 8 * w
-        self.head = nn.Sequential(nn.Conv1d(fused, 128, 1), nn.ReLU(inplace=True),
-                                  nn.Conv1d(128, 128, 1), nn.ReLU(inplace=True))
+        self.head = nn.Sequential(
+            nn.Conv1d(fused, 128, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv1d(128, 128, 1),
+            nn.ReLU(inplace=True),
+        )
         self.offset = nn.Conv1d(128, num_classes * num_kp * 3, 1)
         self.weight = nn.Conv1d(128, num_classes, 1)
         self.seg = nn.Conv1d(128, 1, 1)
         self.conf = nn.Linear(256 + 8 * w, num_classes * num_kp)
 
-    def forward_votes(self, image: torch.Tensor, points: torch.Tensor,
-                      cls: torch.Tensor | None = None
-                      ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward_votes(
+        self, image: torch.Tensor, points: torch.Tensor, cls: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(votes [B,C,K,N,3] m, weights [B,C,N] summing to 1, seg logits [B,N], conf [B,C,K]);
         with ``cls`` [B] only that class's row (C = 1), which is cheaper for training."""
         B, N, _ = points.shape
@@ -190,8 +259,9 @@ class Keypoints3D(nn.Module):
         wts = torch.softmax(logits, 2)
         return votes, wts, seg, conf
 
-    def forward(self, image: torch.Tensor, points: torch.Tensor
-                ) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(
+        self, image: torch.Tensor, points: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         votes, wts, _, conf = self.forward_votes(image, points)
         kp = (votes * wts.unsqueeze(2).unsqueeze(-1)).sum(3)
         return kp, conf

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.eval.ply import PlyMesh
+
 _VERT = """
 #version 330
 uniform mat4 P;
@@ -67,16 +69,31 @@ void main() {
 """
 
 
-def projection_from_K(K: np.ndarray, width: int, height: int, near: float,
-                      far: float) -> np.ndarray:
+def projection_from_K(
+    K: np.ndarray, width: int, height: int, near: float, far: float
+) -> np.ndarray:
     """float32 [4,4] OpenGL projection that takes OpenCV camera coordinates (metres) directly."""
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    return np.array([
-        [2 * fx / width, 0, 2 * (cx + 0.5) / width - 1, 0],
-        [0, 2 * fy / height, 2 * (cy + 0.5) / height - 1, 0],
-        [0, 0, (far + near) / (far - near), -2 * far * near / (far - near)],
-        [0, 0, 1, 0],
-    ], np.float32)
+    return np.array(
+        [
+            [2 * fx / width, 0, 2 * (cx + 0.5) / width - 1, 0],
+            [0, 2 * fy / height, 2 * (cy + 0.5) / height - 1, 0],
+            [0, 0, (far + near) / (far - near), -2 * far * near / (far - near)],
+            [0, 0, 1, 0],
+        ],
+        np.float32,
+    )
+
+
+def vertex_normals(pts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals of a triangle mesh, float32 [V,3] unit length."""
+    tri = pts[faces].astype(np.float64)
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    n = np.zeros((len(pts), 3), np.float64)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+    return n.astype(np.float32)
 
 
 @dataclass
@@ -107,8 +124,9 @@ class Draw:
 class Renderer:
     """Offscreen renderer of a fixed image size; meshes and textures are uploaded once by key."""
 
-    def __init__(self, width: int, height: int, K: np.ndarray, near: float = 0.05,
-                 far: float = 6.0) -> None:
+    def __init__(
+        self, width: int, height: int, K: np.ndarray, near: float = 0.05, far: float = 6.0
+    ) -> None:
         import moderngl
 
         self.width, self.height = width, height
@@ -124,8 +142,15 @@ class Renderer:
         self.vaos: dict[str, object] = {}
         self.textures: dict[str, object] = {}
 
-    def add_mesh(self, key: str, pts: np.ndarray, faces: np.ndarray, normals: np.ndarray,
-                 colors: np.ndarray, uvs: np.ndarray | None = None) -> None:
+    def add_mesh(
+        self,
+        key: str,
+        pts: np.ndarray,
+        faces: np.ndarray,
+        normals: np.ndarray,
+        colors: np.ndarray,
+        uvs: np.ndarray | None = None,
+    ) -> None:
         """Upload a mesh (pts in mesh units, faces int [F,3], normals [V,3], colors 0..1 [V,3])."""
         if uvs is None:
             uvs = np.zeros((len(pts), 2), np.float32)
@@ -136,7 +161,21 @@ class Renderer:
             vbo = self.ctx.buffer(data.tobytes())
             ibo = self.ctx.buffer(faces.astype("i4").tobytes())
             self.vaos[key] = self.ctx.vertex_array(
-                self.prog, [(vbo, "3f 3f 3f 2f", "in_pos", "in_normal", "in_color", "in_uv")], ibo)
+                self.prog, [(vbo, "3f 3f 3f 2f", "in_pos", "in_normal", "in_color", "in_uv")], ibo
+            )
+
+    def add_ply_mesh(self, key: str, mesh: PlyMesh) -> None:
+        """Upload a PLY mesh (mm); area-weighted normals when it has none, grey without colours."""
+        pts = mesh.vertices_mm.astype(np.float32)
+        if mesh.normals is not None:
+            normals = mesh.normals.astype(np.float32)
+        else:
+            normals = vertex_normals(pts, mesh.faces)
+        if mesh.colors is not None:
+            colors = mesh.colors.astype(np.float32) / 255.0
+        else:
+            colors = np.full_like(pts, 0.7)
+        self.add_mesh(key, pts, mesh.faces, normals, colors)
 
     def add_texture(self, key: str, image_rgb: np.ndarray) -> None:
         """Upload a uint8 [H,W,3] RGB texture."""
@@ -149,8 +188,9 @@ class Renderer:
             tex.repeat_x = tex.repeat_y = True
             self.textures[key] = tex
 
-    def render(self, draws: list[Draw], light: Light, need_color: bool = True
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render(
+        self, draws: list[Draw], light: Light, need_color: bool = True
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Render the draws.
 
         Returns (rgb uint8 [H,W,3] (black where nothing), depth_m float32 [H,W] camera z in metres

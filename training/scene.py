@@ -46,11 +46,13 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def sample_camera(rng: np.random.Generator, look_at_m: np.ndarray) -> Camera:
@@ -59,7 +61,8 @@ def sample_camera(rng: np.random.Generator, look_at_m: np.ndarray) -> Camera:
     elev = np.deg2rad(rng.uniform(5.0, 88.0))
     azim = rng.uniform(0, 2 * np.pi)
     centre = look_at_m + dist * np.array(
-        [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
+        [np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)]
+    )
     fwd = look_at_m - centre
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, np.array([0, 0, 1.0]))
@@ -70,8 +73,9 @@ def sample_camera(rng: np.random.Generator, look_at_m: np.ndarray) -> Camera:
     return Camera(R, -R @ centre)
 
 
-def rest_on_table(R_world_from_obj: np.ndarray, pts_obj_m: np.ndarray,
-                  xy: np.ndarray) -> np.ndarray:
+def rest_on_table(
+    R_world_from_obj: np.ndarray, pts_obj_m: np.ndarray, xy: np.ndarray
+) -> np.ndarray:
     """Translation that puts the rotated points' lowest point on z = 0 at horizontal position xy."""
     z_min = (pts_obj_m @ R_world_from_obj.T)[:, 2].min()
     return np.array([xy[0], xy[1], -z_min])
@@ -86,8 +90,13 @@ def sample_orientation(rng: np.random.Generator) -> np.ndarray:
     return random_rotation(rng)
 
 
-def place_discs(rng: np.random.Generator, radii: list[float], spread_m: float,
-                packing: float = 0.6, tries: int = 60) -> list[np.ndarray | None]:
+def place_discs(
+    rng: np.random.Generator,
+    radii: list[float],
+    spread_m: float,
+    packing: float = 0.6,
+    tries: int = 60,
+) -> list[np.ndarray | None]:
     """Disc centres (xy, metres) in a disc of radius spread_m, None where there is no room; two
     centres stay more than ``packing * (r1 + r2)`` apart (< 1: the objects touch and occlude
     each other, as in LM-O)."""
@@ -100,8 +109,10 @@ def place_discs(rng: np.random.Generator, radii: list[float], spread_m: float,
             cand = rng.uniform(-1, 1, size=2) * spread_m
             if np.linalg.norm(cand) > spread_m:
                 continue
-            if all(np.linalg.norm(cand - c) > packing * (r + rc)
-                   for c, rc in zip(centres, used, strict=True)):
+            if all(
+                np.linalg.norm(cand - c) > packing * (r + rc)
+                for c, rc in zip(centres, used, strict=True)
+            ):
                 pos = cand
                 break
         out.append(pos)
@@ -111,8 +122,9 @@ def place_discs(rng: np.random.Generator, radii: list[float], spread_m: float,
     return out
 
 
-def primitive_mesh(kind: str, size_m: np.ndarray, segments: int = 16
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def primitive_mesh(
+    kind: str, size_m: np.ndarray, segments: int = 16
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Distractor mesh centred at 0 in metres: 'box' or 'sphere' (ellipsoid) or 'cylinder'.
 
     Returns (pts [V,3], faces [F,3], normals [V,3]).

@@ -53,9 +53,9 @@ def kinect_depth(rng: np.random.Generator, depth_m: np.ndarray, rgb: np.ndarray)
         cv2.circle(holes, (int(c[0]), int(c[1])), int(rng.integers(2, 12)), 1, -1)
     drop |= holes > 0
     # noise grows with z^2 (about 1.5 mm at 1 m), then disparity quantisation (~2.9 mm at 1 m)
-    sigma_mm = 0.5 + 1.5 * z ** 2
+    sigma_mm = 0.5 + 1.5 * z**2
     z_mm = z * 1000.0 + rng.normal(size=z.shape).astype(np.float32) * sigma_mm
-    step_mm = np.maximum(2.85 * z ** 2, 1.0)
+    step_mm = np.maximum(2.85 * z**2, 1.0)
     z_mm = np.round(z_mm / step_mm) * step_mm
     out = np.where(valid & ~drop & (z_mm > 0), np.round(z_mm), 0)
     return np.clip(out, 0, 65535).astype(np.uint16)

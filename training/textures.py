@@ -63,7 +63,8 @@ def random_background(rng: np.random.Generator, width: int, height: int) -> np.n
             cv2.rectangle(img, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), col, -1)
         else:
             q = rng.integers(0, [small_w, small_h])
-            cv2.line(img, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), col,
-                     int(rng.integers(1, 6)))
+            cv2.line(
+                img, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), col, int(rng.integers(1, 6))
+            )
     img = cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)
     return np.clip(img, 0, 255).astype(np.uint8)

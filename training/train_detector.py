@@ -1,6 +1,7 @@
 """Train the LM-O detector (anchor-free, stride 8/16, CenterNet-style targets).
 
-    python -m training.train_detector --data training/data/lmo_syn [--epochs E] [--resume]
+python -m training.train_detector --data training/data/lmo_syn [--epochs E] [--resume]
+    [--arch mobilenetv2|scratch] [--input-hw H W]
 """
 
 from __future__ import annotations
@@ -10,20 +11,25 @@ import argparse
 import numpy as np
 import torch
 from torch.nn import functional as F  # noqa: N812
-from torch.utils.data import ConcatDataset, DataLoader
 
+from training.backbone import WEIGHTS_SOURCE
 from training.datasets import Cache, DetectorSet, build_cache, collate_detector
-from training.nets import Detector
-from training.trainer import train
+from training.nets import Detector, build_detector
+from training.trainer import add_common_args, epoch_loader, train
 
-INPUT_HW = (192, 256)
+# LM-O objects are 30-120 px in a 640x480 frame: the detector sees the frame at 512 px width
+INPUT_HW = (384, 512)
 # object size range (max side, input pixels) per head
 HEAD_RANGES = ((0.0, 80.0), (40.0, 1e9))
 
 
-def build_targets(boxes: list[torch.Tensor], shape_hw: tuple[int, int], stride: int,
-                  size_range: tuple[float, float], num_classes: int
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def build_targets(
+    boxes: list[torch.Tensor],
+    shape_hw: tuple[int, int],
+    stride: int,
+    size_range: tuple[float, float],
+    num_classes: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Heatmap [B,C,h,w], box targets [B,4,h,w] (dx, dy, log w, log h in cells), box weights
     [B,h,w] for one head."""
     B = len(boxes)
@@ -40,8 +46,9 @@ def build_targets(boxes: list[torch.Tensor], shape_hw: tuple[int, int], stride: 
                 continue
             cx, cy = (x0 + x1) / 2 / stride, (y0 + y1) / 2 / stride
             sx, sy = max(bw / stride / 6, 0.5), max(bh / stride / 6, 0.5)
-            g = np.exp(-((gx + 0.5 - cx) ** 2 / (2 * sx * sx)
-                         + (gy + 0.5 - cy) ** 2 / (2 * sy * sy)))
+            g = np.exp(
+                -((gx + 0.5 - cx) ** 2 / (2 * sx * sx) + (gy + 0.5 - cy) ** 2 / (2 * sy * sy))
+            )
             ix, iy = min(max(int(cx), 0), w - 1), min(max(int(cy), 0), h - 1)
             g[iy, ix] = 1.0
             c = int(cls)
@@ -61,7 +68,7 @@ def focal_loss(logits: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
     p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
     pos = heat >= 1.0
     pos_loss = -(torch.log(p) * (1 - p) ** 2)[pos].sum()
-    neg_loss = -(torch.log(1 - p) * p ** 2 * (1 - heat) ** 4)[~pos].sum()
+    neg_loss = -(torch.log(1 - p) * p**2 * (1 - heat) ** 4)[~pos].sum()
     return pos_loss + neg_loss
 
 
@@ -86,42 +93,56 @@ def detector_loss(model: Detector, batch: tuple) -> tuple[torch.Tensor, dict[str
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train the LM-O detector")
-    ap.add_argument("--data", default="training/data/lmo_syn")
-    ap.add_argument("--split", action="append",
-                    help="BOP split(s) under --data to train on (repeatable; default train)")
-    ap.add_argument("--epochs", type=int, default=12)
-    ap.add_argument("--batch", type=int, default=16)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--width", type=int, default=16)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--max-minutes", type=float, default=1e9)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--anneal-minutes", type=float, default=None,
-                    help="cosine learning rate over this much wall time instead of the epochs")
-    ap.add_argument("--seed", type=int, default=0)
+    add_common_args(ap, epochs=12, batch=16)
+    ap.add_argument(
+        "--arch",
+        choices=("mobilenetv2", "scratch"),
+        default="mobilenetv2",
+        help="mobilenetv2: ImageNet-pretrained backbone (training.backbone); "
+        "scratch: the first bundled detector",
+    )
+    ap.add_argument("--width", type=int, default=None, help="neck/head width")
+    ap.add_argument("--input-hw", type=int, nargs=2, default=INPUT_HW, metavar=("H", "W"))
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     splits = a.split or ["train"]
-    parts = [DetectorSet(Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")), INPUT_HW,
-                         augment=True, seed=a.seed) for s in splits]
-    ds = ConcatDataset(parts)
-    model = Detector(width=a.width)
-    steps = len(ds) // a.batch
-
-    def loader(epoch: int) -> DataLoader:
-        for p in parts:
-            p.epoch = epoch
-        g = torch.Generator().manual_seed(a.seed * 1000 + epoch)
-        return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True,
-                          collate_fn=collate_detector, generator=g)
-
-    train("lmo-detector", model, loader, detector_loss, a.epochs, a.lr, a.max_minutes,
-          a.resume, steps, anneal_minutes=a.anneal_minutes,
-          extra={"width": a.width, "input_hw": INPUT_HW,
-                                  "frames": len(ds), "data": a.data, "splits": splits,
-                                  "seed": a.seed,
-                                  "batch": a.batch})
+    input_hw = (int(a.input_hw[0]), int(a.input_hw[1]))
+    parts = [
+        DetectorSet(
+            Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")),
+            input_hw,
+            augment=True,
+            seed=a.seed,
+        )
+        for s in splits
+    ]
+    model = build_detector(a.arch, a.width)
+    frames = sum(len(p) for p in parts)
+    width = a.width or (64 if a.arch == "mobilenetv2" else 32)
+    train(
+        "lmo-detector",
+        model,
+        epoch_loader(parts, a.batch, a.seed, collate_detector),
+        detector_loss,
+        a.epochs,
+        a.lr,
+        a.max_minutes,
+        a.resume,
+        frames // a.batch,
+        anneal_minutes=a.anneal_minutes,
+        extra={
+            "arch": a.arch,
+            "width": width,
+            "input_hw": input_hw,
+            "frames": frames,
+            "data": a.data,
+            "splits": splits,
+            "seed": a.seed,
+            "batch": a.batch,
+            "pretrained": WEIGHTS_SOURCE if a.arch == "mobilenetv2" else None,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -10,15 +10,20 @@ import argparse
 
 import torch
 from torch.nn import functional as F  # noqa: N812
-from torch.utils.data import ConcatDataset, DataLoader
 
 from training.datasets import Cache, PoseSet, build_cache
 from training.nets import Keypoints2D, Keypoints3D
-from training.trainer import train
+from training.trainer import add_common_args, epoch_loader, train
 
 CONFIGS = {
-    "kp2d": {"name": "lmo-kp2d", "size": 64, "padding": 1.2, "num_points": 0, "width": 16,
-             "mask_size": 16},
+    "kp2d": {
+        "name": "lmo-kp2d",
+        "size": 64,
+        "padding": 1.2,
+        "num_points": 0,
+        "width": 16,
+        "mask_size": 16,
+    },
     "kp3d": {"name": "lmo-kp3d", "size": 48, "padding": 1.2, "num_points": 256, "width": 16},
 }
 
@@ -35,41 +40,67 @@ def _nearer_target(kp: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.
     return torch.where((db < da).view(-1, 1, 1), b, a)
 
 
+def _vote_losses(
+    votes: torch.Tensor,
+    wts: torch.Tensor,
+    seg: torch.Tensor,
+    on: torch.Tensor,
+    targets: tuple[torch.Tensor, torch.Tensor],
+    scale: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Shared by both models: votes [B,K,M,D] with weights [B,M] over M cells or points, ``on``
+    [B,M] the ones on the object, ``targets`` the keypoints [B,K,D] and their symmetric twin.
+    Returns (keypoint error [B,K], keypoint loss, vote loss, segmentation loss); ``scale`` brings
+    the coordinates to unit-ish size."""
+    kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
+    target = _nearer_target(kp, *targets)
+    err = (kp - target).norm(dim=-1)
+    l_kp = F.smooth_l1_loss(kp * scale, target * scale, reduction="none").sum(-1).mean()
+    vote_err = (
+        F.smooth_l1_loss(
+            votes * scale, target.unsqueeze(2).expand_as(votes) * scale, reduction="none"
+        )
+        .sum(-1)
+        .mean(1)
+    )  # [B,M]
+    l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
+    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    return err, l_kp, l_vote, l_seg
+
+
 def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     votes, wts, seg = model.forward_votes(batch["image"])
     cls = batch["cls"]
-    votes, wts = _rows(votes, cls), _rows(wts, cls)          # [B,K,M,2], [B,M]
-    on = batch["mask"].flatten(1)                            # [B,M]
-    kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
-    target = _nearer_target(kp, batch["kp2d"], batch["kp2d_sym"])    # [B,K,2]
-    err = (kp - target).norm(dim=-1)
-    l_kp = F.smooth_l1_loss(kp * 10, target * 10, reduction="none").sum(-1).mean()
-    vote_err = F.smooth_l1_loss(votes * 10, target.unsqueeze(2).expand_as(votes) * 10,
-                                reduction="none").sum(-1).mean(1)        # [B,M]
-    l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
-    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    votes, wts = _rows(votes, cls), _rows(wts, cls)  # [B,K,M,2], [B,M]
+    on = batch["mask"].flatten(1)  # [B,M]
+    err, l_kp, l_vote, l_seg = _vote_losses(
+        votes, wts, seg, on, (batch["kp2d"], batch["kp2d_sym"]), 10.0
+    )
     loss = l_kp + 0.5 * l_vote + l_seg
-    return loss, {"kp": l_kp.item(), "vote": l_vote.item(), "seg": l_seg.item(),
-                  "err": err.mean().item()}
+    return loss, {
+        "kp": l_kp.item(),
+        "vote": l_vote.item(),
+        "seg": l_seg.item(),
+        "err": err.mean().item(),
+    }
 
 
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     cls = batch["cls"]
     votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
-    votes, wts, conf = votes[:, 0], wts[:, 0], conf[:, 0]                     # [B,K,N,3] [B,N]
-    on = batch["point_on_obj"]                                                # [B,N]
-    kp = (votes * wts.unsqueeze(1).unsqueeze(-1)).sum(2)
-    target = _nearer_target(kp, batch["kp3d"], batch["kp3d_sym"])            # [B,K,3]
-    err = (kp - target).norm(dim=-1)
-    l_kp = F.smooth_l1_loss(kp * 100, target * 100, reduction="none").sum(-1).mean()
-    vote_err = F.smooth_l1_loss(votes * 100, target.unsqueeze(2).expand_as(votes) * 100,
-                                reduction="none").sum(-1).mean(1)             # [B,N]
-    l_vote = (vote_err * on).sum() / on.sum().clamp(min=1.0)
-    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    votes, wts, conf = votes[:, 0], wts[:, 0], conf[:, 0]  # [B,K,N,3] [B,N]
+    on = batch["point_on_obj"]  # [B,N]
+    err, l_kp, l_vote, l_seg = _vote_losses(
+        votes, wts, seg, on, (batch["kp3d"], batch["kp3d_sym"]), 100.0
+    )
     l_conf = F.binary_cross_entropy(conf, torch.exp(-err.detach() / 0.01))
     loss = l_kp + 0.5 * l_vote + l_seg + 0.1 * l_conf
-    return loss, {"kp": l_kp.item(), "vote": l_vote.item(), "seg": l_seg.item(),
-                  "err_mm": err.mean().item() * 1000}
+    return loss, {
+        "kp": l_kp.item(),
+        "vote": l_vote.item(),
+        "seg": l_seg.item(),
+        "err_mm": err.mean().item() * 1000,
+    }
 
 
 def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
@@ -80,45 +111,51 @@ def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
     return Keypoints3D(size=cfg["size"], width=w)
 
 
-
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train a bundled pose model")
     ap.add_argument("--kind", choices=sorted(CONFIGS), required=True)
-    ap.add_argument("--data", default="training/data/lmo_syn")
-    ap.add_argument("--split", action="append",
-                    help="BOP split(s) under --data to train on (repeatable; default train)")
-    ap.add_argument("--epochs", type=int, default=15)
-    ap.add_argument("--batch", type=int, default=64)
-    ap.add_argument("--lr", type=float, default=2e-3)
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--max-minutes", type=float, default=1e9)
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--anneal-minutes", type=float, default=None,
-                    help="cosine learning rate over this much wall time instead of the epochs")
-    ap.add_argument("--seed", type=int, default=0)
+    add_common_args(ap, epochs=15, batch=64)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     cfg = CONFIGS[a.kind]
     splits = a.split or ["train"]
-    parts = [PoseSet(Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")), cfg["size"],
-                     cfg["padding"], cfg["num_points"], augment=True, seed=a.seed,
-                     mask_size=cfg.get("mask_size", 0)) for s in splits]
-    ds = ConcatDataset(parts)
+    parts = [
+        PoseSet(
+            Cache(build_cache(f"{a.data}/{s}", f"{a.data}/cache_{s}")),
+            cfg["size"],
+            cfg["padding"],
+            cfg["num_points"],
+            augment=True,
+            seed=a.seed,
+            mask_size=cfg.get("mask_size", 0),
+        )
+        for s in splits
+    ]
+    crops = sum(len(p) for p in parts)
     model = build_model(a.kind)
     loss_fn = kp2d_loss if a.kind == "kp2d" else kp3d_loss
-
-    def loader(epoch: int) -> DataLoader:
-        for p in parts:
-            p.epoch = epoch
-        g = torch.Generator().manual_seed(a.seed * 1000 + epoch)
-        return DataLoader(ds, batch_size=a.batch, shuffle=True, drop_last=True, generator=g)
-
-    train(cfg["name"], model, loader, loss_fn, a.epochs, a.lr, a.max_minutes, a.resume,
-          len(ds) // a.batch, anneal_minutes=a.anneal_minutes,
-          extra={**cfg, "frames": sum(len(p.c.rgb) for p in parts),
-                                     "crops": len(ds), "data": a.data, "splits": splits,
-                                     "seed": a.seed, "batch": a.batch})
+    train(
+        cfg["name"],
+        model,
+        epoch_loader(parts, a.batch, a.seed),
+        loss_fn,
+        a.epochs,
+        a.lr,
+        a.max_minutes,
+        a.resume,
+        crops // a.batch,
+        anneal_minutes=a.anneal_minutes,
+        extra={
+            **cfg,
+            "frames": sum(len(p.c.rgb) for p in parts),
+            "crops": crops,
+            "data": a.data,
+            "splits": splits,
+            "seed": a.seed,
+            "batch": a.batch,
+        },
+    )
 
 
 if __name__ == "__main__":

@@ -1,8 +1,15 @@
 """A small resumable training loop: AdamW, cosine learning rate, checkpoints every epoch and at
-a wall-time limit (so `make models` can be split over several sessions)."""
+a wall-time limit (so `make models` can be split over several sessions).
+
+Two files per model: ``CKPT_DIR/<name>.pt`` (weights + optimiser, gitignored) and
+``WEIGHTS_DIR/<name>.fp16.pt`` (fp16 weights + bookkeeping, small enough to commit). A run with
+``--resume`` continues from the first, else from the second (a fresh clone: the optimiser
+restarts, the weights and the epoch count carry on).
+"""
 
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 import time
@@ -11,25 +18,93 @@ from pathlib import Path
 
 import torch
 from torch import nn
+from torch.utils.data import DataLoader, Dataset
 
-from training.paths import CKPT_DIR
+from training.paths import CKPT_DIR, WEIGHTS_DIR
 
 
-def load_checkpoint(path: Path, model: nn.Module,
-                    opt: torch.optim.Optimizer | None = None) -> dict:
+def add_common_args(ap: argparse.ArgumentParser, *, epochs: int, batch: int) -> None:
+    """The options every training script takes."""
+    ap.add_argument("--data", default="training/data/lmo_syn")
+    ap.add_argument(
+        "--split",
+        action="append",
+        help="BOP split(s) under --data to train on (repeatable; default train)",
+    )
+    ap.add_argument("--epochs", type=int, default=epochs)
+    ap.add_argument("--batch", type=int, default=batch)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-minutes", type=float, default=1e9)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument(
+        "--anneal-minutes",
+        type=float,
+        default=None,
+        help="cosine learning rate over this much wall time instead of the epochs",
+    )
+    ap.add_argument("--seed", type=int, default=0)
+
+
+def epoch_loader(
+    parts: list, batch: int, seed: int, collate: Callable | None = None
+) -> Callable[[int], DataLoader]:
+    """``epoch -> DataLoader`` over the concatenated ``parts``, shuffled by (seed, epoch); each
+    part sees the epoch (its augmentation is seeded by it)."""
+    ds: Dataset = torch.utils.data.ConcatDataset(parts)
+
+    def loader(epoch: int) -> DataLoader:
+        for p in parts:
+            p.epoch = epoch
+        g = torch.Generator().manual_seed(seed * 1000 + epoch)
+        return DataLoader(
+            ds, batch_size=batch, shuffle=True, drop_last=True, collate_fn=collate, generator=g
+        )
+
+    return loader
+
+
+def save_weights(path: Path, model: nn.Module, state: dict, extra: dict) -> None:
+    """fp16 weights (integer buffers as they are) with the bookkeeping, for committing."""
+    half = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": half,
+            **{k: state[k] for k in ("epoch", "step", "wall_s", "history")},
+            "extra": extra,
+        },
+        tmp,
+    )
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path, model: nn.Module, opt: torch.optim.Optimizer | None = None) -> dict:
     """Load weights (and optimiser state) in place; returns the checkpoint's bookkeeping."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
-    model.load_state_dict(ck["model"])
+    ref = model.state_dict()
+    model.load_state_dict(
+        {k: v.to(ref[k].dtype) if k in ref else v for k, v in ck["model"].items()}
+    )
     if opt is not None and "opt" in ck:
         opt.load_state_dict(ck["opt"])
     return ck
 
 
-def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterable],
-          loss_fn: Callable[[nn.Module, object], tuple[torch.Tensor, dict[str, float]]],
-          epochs: int, lr: float, max_minutes: float, resume: bool,
-          steps_per_epoch: int, extra: dict | None = None,
-          anneal_minutes: float | None = None) -> dict:
+def train(
+    name: str,
+    model: nn.Module,
+    loader_for_epoch: Callable[[int], Iterable],
+    loss_fn: Callable[[nn.Module, object], tuple[torch.Tensor, dict[str, float]]],
+    epochs: int,
+    lr: float,
+    max_minutes: float,
+    resume: bool,
+    steps_per_epoch: int,
+    extra: dict | None = None,
+    anneal_minutes: float | None = None,
+) -> dict:
     """Train until ``epochs`` are done or ``max_minutes`` pass; save ``CKPT_DIR/name.pt``.
 
     The learning rate follows a cosine from ``lr`` over all ``epochs``, or, with
@@ -39,20 +114,27 @@ def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterabl
     """
     CKPT_DIR.mkdir(parents=True, exist_ok=True)
     path = CKPT_DIR / f"{name}.pt"
-    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    weights = WEIGHTS_DIR / f"{name}.fp16.pt"
+    opt = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=1e-4
+    )
     state = {"epoch": 0, "step": 0, "wall_s": 0.0, "history": [], "done": False}
-    if resume and path.exists():
-        ck = load_checkpoint(path, model, opt)
+    source = path if path.exists() else weights
+    if resume and source.exists():
+        ck = load_checkpoint(source, model, opt if source == path else None)
         state.update({k: ck[k] for k in ("epoch", "step", "wall_s", "history")})
-        print(f"[{name}] resumed at epoch {state['epoch']}", file=sys.stderr)
+        print(f"[{name}] resumed from {source.name} at epoch {state['epoch']}", file=sys.stderr)
     total_steps = max(epochs * steps_per_epoch, 1)
     t_start = time.time()
     wall0 = state["wall_s"]
 
     def save() -> None:
         state["wall_s"] = wall0 + time.time() - t_start
-        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), **state,
-                    "extra": extra or {}}, path)
+        torch.save(
+            {"model": model.state_dict(), "opt": opt.state_dict(), **state, "extra": extra or {}},
+            path,
+        )
+        save_weights(weights, model, state, extra or {})
 
     stop = False
     run_step = 0
@@ -81,8 +163,12 @@ def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterabl
                 sums[k] = sums.get(k, 0.0) + v
             if n % 50 == 0:
                 msg = " ".join(f"{k}={v / n:.4f}" for k, v in sums.items())
-                print(f"[{name}] ep {state['epoch']} it {n}/{steps_per_epoch} {msg} "
-                      f"({(time.time() - t_ep) / n:.2f} s/it)", file=sys.stderr, flush=True)
+                print(
+                    f"[{name}] ep {state['epoch']} it {n}/{steps_per_epoch} {msg} "
+                    f"({(time.time() - t_ep) / n:.2f} s/it)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             if (time.time() - t_start) / 60 > max_minutes:
                 stop = True
                 break
@@ -90,8 +176,11 @@ def train(name: str, model: nn.Module, loader_for_epoch: Callable[[int], Iterabl
             state["epoch"] += 1
             state["history"].append({k: v / max(n, 1) for k, v in sums.items()})
         save()
-        print(f"[{name}] epoch {state['epoch']} saved "
-              f"({state['wall_s']:.0f} s total)", file=sys.stderr, flush=True)
+        print(
+            f"[{name}] epoch {state['epoch']} saved ({state['wall_s']:.0f} s total)",
+            file=sys.stderr,
+            flush=True,
+        )
     state["done"] = state["epoch"] >= epochs
     save()
     return state

@@ -1,7 +1,8 @@
-"""HTTP request -> decoded pose query: multipart or JSON, uploads, URLs or base64.
+"""HTTP request -> the raw parts of a pose query: multipart or JSON, uploads, URLs or base64.
 
-Two steps with timings of their own: *fetch* (read uploads, download URLs, decode base64) and
-*decode* (images to arrays, camera checks), the latter off the event loop.
+This is the *fetch* step (read uploads, download URLs, decode base64), timed on its own; the
+*decode* step and the limit checks are ``service.pipeline.query.build_query``, shared with the
+in-process pipeline.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 from fastapi import Request
 from pydantic import ValidationError
 from starlette.datastructures import UploadFile
@@ -27,12 +27,15 @@ from service.errors import (
     UnsupportedMediaType,
     ValidationFailed,
 )
-from service.io.camera import Camera, parse_camera
 from service.io.fetch import UrlFetcher
-from service.io.images import decode_depth, decode_rgb
+from service.pipeline.query import (
+    PoseOptions,
+    parse_options,
+    validation_failed,
+)
 from service.settings import Settings
 
-from .schemas import PoseOptions, PoseRequestJSON
+from .schemas import PoseRequestJSON
 
 _OPTION_FIELDS = set(PoseOptions.model_fields)
 _MULTIPART_FIELDS = _OPTION_FIELDS | {"rgb", "depth", "camera"}
@@ -47,39 +50,28 @@ class RawPose:
     fetch_ms: float
 
 
-@dataclass(frozen=True)
-class DecodedPose:
-    rgb: np.ndarray
-    depth_mm: np.ndarray | None
-    camera: Camera
-    options: PoseOptions
-    fetch_ms: float
-    decode_ms: float
-
-
-def _input_error(exc: ValidationError) -> ValidationFailed:
-    """The first validation error, as a 422 naming its field."""
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "body"
-    return ValidationFailed(f"{loc}: {err['msg']}", field=loc)
-
-
-def _options(values: dict[str, Any]) -> PoseOptions:
+def _json_field(
+    text: str,
+    expected: type,
+    error: type[InputError],
+    field: str,
+    not_json: str,
+    wrong: str | None = None,
+) -> Any:
+    """A form field holding JSON of the ``expected`` type; ``error`` naming ``field`` if not."""
     try:
-        return PoseOptions.model_validate(values)
-    except ValidationError as exc:
-        raise _input_error(exc) from None
+        value = json.loads(text)
+    except json.JSONDecodeError:
+        raise error(f"{field}: {not_json}", field=field) from None
+    if not isinstance(value, expected):
+        raise error(f"{field}: {wrong or not_json}", field=field)
+    return value
 
 
 def _split_objects(value: str) -> list[str]:
     value = value.strip()
     if value.startswith("["):
-        try:
-            items = json.loads(value)
-        except json.JSONDecodeError:
-            raise InputError("objects: not a JSON list", field="objects") from None
-        if not isinstance(items, list):
-            raise InputError("objects: not a JSON list", field="objects")
+        items = _json_field(value, list, InputError, "objects", "not a JSON list")
         return [str(i) for i in items]
     return [v for v in (s.strip() for s in value.split(",")) if v]
 
@@ -116,19 +108,16 @@ async def _read_multipart(request: Request, settings: Settings) -> RawPose:
             )
         if isinstance(cam_text, UploadFile):
             cam_text = (await cam_text.read()).decode("utf-8", errors="replace")
-        try:
-            camera = json.loads(cam_text)
-        except json.JSONDecodeError:
-            raise CameraError("camera: not valid JSON", field="camera") from None
-        if not isinstance(camera, dict):
-            raise CameraError("camera: must be a JSON object", field="camera")
+        camera = _json_field(
+            cam_text, dict, CameraError, "camera", "not valid JSON", "must be a JSON object"
+        )
         values: dict[str, Any] = {}
         for key in _OPTION_FIELDS:
             v = form.get(key)
             if v is None or isinstance(v, UploadFile) or v == "":
                 continue
             values[key] = _split_objects(v) if key == "objects" else v
-        options = _options(values)
+        options = parse_options(values)
     finally:
         await form.close()
     return RawPose(
@@ -155,7 +144,7 @@ async def _read_json(request: Request, fetcher: UrlFetcher) -> RawPose:
     try:
         req = PoseRequestJSON.model_validate(raw)
     except ValidationError as exc:
-        raise _input_error(exc) from None
+        raise validation_failed(exc) from None
 
     async def source(name: str, required: bool) -> bytes | None:
         url, b64 = getattr(req, f"{name}_url"), getattr(req, f"{name}_base64")
@@ -185,24 +174,4 @@ async def read_pose_request(request: Request, settings: Settings, fetcher: UrlFe
         f"content type {ctype or '(none)'!r} is not accepted; send multipart/form-data or "
         "application/json",
         field="content-type",
-    )
-
-
-def decode_pose(raw: RawPose, settings: Settings) -> DecodedPose:
-    """Blocking: decode the images and check the camera against them."""
-    t0 = time.perf_counter()
-    rgb = decode_rgb(raw.rgb, field="rgb", max_pixels=settings.limits.max_pixels)
-    hw = (rgb.shape[0], rgb.shape[1])
-    camera = parse_camera(raw.camera, image_hw=hw, field="camera")
-    depth_mm = None
-    if raw.depth is not None:
-        depth_mm = decode_depth(
-            raw.depth,
-            field="depth",
-            expected_hw=hw,
-            max_pixels=settings.limits.max_pixels,
-            depth_scale_mm=camera.depth_scale_mm,
-        ).depth_mm
-    return DecodedPose(
-        rgb, depth_mm, camera, raw.options, raw.fetch_ms, (time.perf_counter() - t0) * 1000.0
     )

@@ -1,10 +1,12 @@
-"""The endpoints. Handlers parse, call the runtime, and shape the response; nothing else."""
+"""The endpoints. Handlers only translate HTTP: read the body, build the query
+(``service.pipeline.query``), run the pipeline, and shape the response."""
 
 from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
+from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
 import numpy as np
@@ -12,7 +14,7 @@ from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 
 from service.api.render import draw_poses, encode_png
-from service.api.requests import DecodedPose, decode_pose, read_pose_request
+from service.api.requests import read_pose_request
 from service.api.schemas import (
     BatchingOut,
     BatchOut,
@@ -30,8 +32,9 @@ from service.api.schemas import (
     TensorOut,
     Timings,
 )
-from service.errors import DeadlineExceeded, InputError, Overloaded, UnknownPipeline
-from service.pipeline.runner import PipelineResult, PosePipeline, PoseQuery
+from service.errors import DeadlineExceeded, Overloaded, UnknownPipeline
+from service.pipeline.query import BuiltQuery, build_query
+from service.pipeline.runner import PipelineResult, PoseEstimate, PosePipeline
 from service.runtime import Runtime
 from service.store.loader import LoadedModel
 
@@ -117,65 +120,72 @@ async def _unless_disconnected(request: Request, work: Coroutine[Any, Any, T]) -
         watcher.cancel()
 
 
-async def _run_pose(request: Request) -> tuple[DecodedPose, PosePipeline, PipelineResult, float]:
+@dataclass(frozen=True)
+class _Served:
+    built: BuiltQuery
+    pipeline: PosePipeline
+    result: PipelineResult
+    fetch_ms: float
+    total_ms: float
+
+
+async def _run_pose(request: Request) -> _Served:
+    """Read the body, build the query, run the pipeline: the part both pose endpoints share."""
     rt = _runtime(request)
-    settings = rt.settings
-    started = request.state.started
     if not rt.ready:
         raise Overloaded("the models are still warming up", retry_after_s=2)
-    raw = await read_pose_request(request, settings, request.app.state.fetcher)
+    raw = await read_pose_request(request, rt.settings, request.app.state.fetcher)
     pipeline = rt.pipeline(raw.options.pipeline)
-    opts = raw.options
-    timeout_ms = opts.timeout_ms or settings.limits.default_timeout_ms
-    if timeout_ms > settings.limits.max_timeout_ms:
-        raise InputError(
-            f"timeout_ms {timeout_ms} is over the limit of {settings.limits.max_timeout_ms}",
-            field="timeout_ms",
-        )
-    max_det = opts.max_detections or settings.limits.max_detections
-    if max_det > settings.limits.max_detections:
-        raise InputError(
-            f"max_detections {max_det} is over the limit of {settings.limits.max_detections}",
-            field="max_detections",
-        )
-    objects = None
-    if opts.objects:
-        try:
-            objects = frozenset(pipeline.objects.resolve([str(o) for o in opts.objects]))
-        except ValueError as exc:
-            raise InputError(f"objects: {exc}", field="objects") from None
-    decoded = await asyncio.to_thread(decode_pose, raw, settings)
-    query = PoseQuery(
-        rgb=decoded.rgb,
-        K=decoded.camera.K(),
-        deadline=started + timeout_ms / 1000.0,
-        depth_mm=decoded.depth_mm,
-        objects=objects,
-        min_confidence=opts.min_confidence,
-        max_detections=max_det,
-        refine=opts.refine,
+    built = await asyncio.to_thread(
+        build_query,
+        raw.rgb,
+        raw.depth,
+        raw.camera,
+        raw.options,
+        limits=rt.settings.limits,
+        pipeline=pipeline,
+        arrived=request.state.started,
     )
-    result = await _unless_disconnected(request, pipeline.estimate(query))
-    total_ms = (time.monotonic() - started) * 1000.0
+    result = await _unless_disconnected(request, pipeline.estimate(built.query))
+    total_ms = (time.monotonic() - request.state.started) * 1000.0
     metrics = request.app.state.metrics
-    stage_ms = {"fetch": decoded.fetch_ms, "decode": decoded.decode_ms, **result.timings_ms}
+    stage_ms = {"fetch": raw.fetch_ms, "decode": built.decode_ms, **result.timings_ms}
     for stage, ms in stage_ms.items():
         metrics.stage_latency.labels(stage).observe(ms / 1000.0)
     metrics.poses.labels(pipeline.name).inc(len(result.poses))
-    return decoded, pipeline, result, total_ms
+    return _Served(built, pipeline, result, raw.fetch_ms, total_ms)
 
 
-@router.post(
+def _pose_route(path: str, summary: str, **kw: Any) -> Callable[[Any], Any]:
+    """A POST route taking the pose request body (multipart or JSON)."""
+    return router.post(path, openapi_extra=_POSE_BODY, summary=summary, tags=["pose"], **kw)
+
+
+def _pose_out(p: PoseEstimate) -> PoseOut:
+    return PoseOut(
+        object_id=p.object_id,
+        object_name=p.object_name,
+        confidence=round(p.confidence, 6),
+        detection_score=round(p.detection_score, 6),
+        bbox_xyxy=[round(v, 2) for v in p.bbox_xyxy],
+        rotation=np.round(p.R_cam_from_obj, 7).tolist(),
+        translation_m=np.round(p.t_cam_from_obj_m, 7).tolist(),
+        quaternion_xyzw=np.round(p.quaternion_xyzw, 7).tolist(),
+        cuboid_px=np.round(p.cuboid_px, 2).tolist(),
+        size_m=list(p.size_m) if p.size_m is not None else None,
+        solver=SolverOut(**asdict(p.solver)),
+    )
+
+
+@_pose_route(
     "/v1/pose",
+    "Estimate the 6D poses of the objects in an image",
     response_model=PoseResponse,
     responses=_POSE_ERRORS,
-    openapi_extra=_POSE_BODY,
-    summary="Estimate the 6D poses of the objects in an image",
-    tags=["pose"],
 )
 async def estimate_pose(request: Request) -> PoseResponse:
-    decoded, pipeline, result, total_ms = await _run_pose(request)
-    t = result.timings_ms
+    served = await _run_pose(request)
+    pipeline, result, rgb = served.pipeline, served.result, served.built.query.rgb
     return PoseResponse(
         request_id=request.state.request_id,
         pipeline=PipelineRef(
@@ -185,62 +195,36 @@ async def estimate_pose(request: Request) -> PoseResponse:
             pose_model=pipeline.pose_model.manifest.name,
             kind=pipeline.kind,
         ),
-        image=ImageInfo(width=decoded.rgb.shape[1], height=decoded.rgb.shape[0]),
-        poses=[
-            PoseOut(
-                object_id=p.object_id,
-                object_name=p.object_name,
-                confidence=round(p.confidence, 6),
-                detection_score=round(p.detection_score, 6),
-                bbox_xyxy=[round(v, 2) for v in p.bbox_xyxy],
-                rotation=np.round(p.R_cam_from_obj, 7).tolist(),
-                translation_m=np.round(p.t_cam_from_obj_m, 7).tolist(),
-                quaternion_xyzw=np.round(p.quaternion_xyzw, 7).tolist(),
-                cuboid_px=np.round(p.cuboid_px, 2).tolist(),
-                size_m=list(p.size_m) if p.size_m is not None else None,
-                solver=SolverOut(
-                    method=p.solver.method,
-                    inliers=p.solver.inliers,
-                    reprojection_error_px=p.solver.reprojection_error_px,
-                    fit_rmse_mm=p.solver.fit_rmse_mm,
-                    refined=p.solver.refined,
-                ),
-            )
-            for p in result.poses
-        ],
+        image=ImageInfo(width=rgb.shape[1], height=rgb.shape[0]),
+        poses=[_pose_out(p) for p in result.poses],
         timings_ms=Timings(
-            fetch=decoded.fetch_ms,
-            decode=decoded.decode_ms + t["preprocess"],
-            queue_wait=t["queue_wait"],
-            detect=t["detect"],
-            pose=t["pose"],
-            solve=t["solve"],
-            refine=t["refine"],
-            total=total_ms,
+            fetch=served.fetch_ms,
+            decode=served.built.decode_ms,
+            total=served.total_ms,
+            **result.timings_ms,  # preprocess, queue_wait, detect, pose, solve, refine
         ),
         batch=BatchOut(detector=result.batch_detector, pose=result.batch_pose),
     )
 
 
-@router.post(
+@_pose_route(
     "/v1/pose/render",
+    "Draw the estimated poses (cuboid, axes, label) onto the image",
     responses={
         200: {"content": {"image/png": {}}, "description": "the image with poses drawn"},
         **_POSE_ERRORS,
     },
-    openapi_extra=_POSE_BODY,
     response_class=Response,
-    summary="Draw the estimated poses (cuboid, axes, label) onto the image",
-    tags=["pose"],
 )
 async def render_pose(request: Request) -> Response:
-    decoded, pipeline, result, _ = await _run_pose(request)
+    served = await _run_pose(request)
+    q = served.built.query
     sizes = {
         o.id: min(o.box_mm["size_x"], o.box_mm["size_y"], o.box_mm["size_z"])
-        for o in pipeline.objects.objects.values()
+        for o in served.pipeline.objects.objects.values()
     }
     png = await asyncio.to_thread(
-        lambda: encode_png(draw_poses(decoded.rgb, result.poses, decoded.camera.K(), sizes))
+        lambda: encode_png(draw_poses(q.rgb, served.result.poses, q.K, sizes))
     )
     return Response(content=png, media_type="image/png")
 
@@ -275,7 +259,13 @@ def _pipeline_out(rt: Runtime, p: PosePipeline) -> PipelineOut:
         pose_model=_model_out(rt, p.pose_model),
         object_set=p.objects.name,
         objects=[
-            ObjectOut(id=o.id, name=o.name, diameter_mm=o.diameter_mm, symmetric=o.symmetric)
+            ObjectOut(
+                id=o.id,
+                name=o.name,
+                diameter_mm=o.diameter_mm,
+                symmetric=o.symmetric,
+                max_instances=p.max_instances.get(o.id),
+            )
             for o in p.objects.objects.values()
             if o.id in p.pose_model.manifest.classes
         ],

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from pydantic import BaseModel, ConfigDict, Field
+
+from service.pipeline.query import PoseOptions
 
 Matrix3 = list[list[float]]
 
@@ -20,22 +20,6 @@ class CameraIn(BaseModel):
     )
     width: int | None = None
     height: int | None = None
-
-
-class PoseOptions(BaseModel):
-    """Options shared by the multipart and JSON forms of a pose request."""
-
-    model_config = ConfigDict(extra="forbid")
-    pipeline: str | None = Field(
-        default=None, description="pipeline name; default pipeline if unset"
-    )
-    objects: list[int | str] | None = Field(
-        default=None, description="object ids or names to keep (all if unset)"
-    )
-    min_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
-    max_detections: int | None = Field(default=None, ge=1)
-    refine: Literal["none", "icp"] = "none"
-    timeout_ms: int | None = Field(default=None, ge=1, description="deadline for this request")
 
 
 class PoseRequestJSON(PoseOptions):
@@ -86,8 +70,11 @@ class PoseOut(BaseModel):
 
 
 class Timings(BaseModel):
+    """Server-side time per stage of one request, milliseconds."""
+
     fetch: float = 0.0
-    decode: float = 0.0
+    decode: float = Field(default=0.0, description="images to arrays, camera checks")
+    preprocess: float = Field(default=0.0, description="detector letterbox, pose-model crops")
     queue_wait: float = 0.0
     detect: float = 0.0
     pose: float = 0.0
@@ -138,6 +125,9 @@ class ObjectOut(BaseModel):
     name: str
     diameter_mm: float
     symmetric: bool
+    max_instances: int | None = Field(
+        default=None, description="poses kept per image for this object (null: no limit)"
+    )
 
 
 class PipelineOut(BaseModel):

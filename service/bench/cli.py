@@ -12,48 +12,47 @@ import asyncio
 import re
 import sys
 import time
+from collections.abc import Callable
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, TextIO, TypeVar
 
 from service import __version__
 from service.bench.inputs import InputsError, PreparedRequest, load_inputs
 from service.bench.loadgen import StepConfig, run_step
 from service.bench.report import best_step, format_table, machine_info, summarise_step, write_report
 
-_UNITS = {"ms": 0.001, "s": 1.0, "m": 60.0, "": 1.0}
+_N = TypeVar("_N", int, float)
+_UNITS = {"ms": 0.001, "s": 1.0, "m": 60.0, "h": 3600.0, "": 1.0}
 
 
 def parse_duration(text: str) -> float:
-    """'20s', '500ms', '1.5m', '3' (seconds) -> seconds."""
-    m = re.fullmatch(r"\s*(\d+(?:\.\d*)?)\s*(ms|s|m)?\s*", text)
+    """'20s', '500ms', '1.5m', '1h', '3' (seconds) -> seconds."""
+    m = re.fullmatch(r"\s*(\d+(?:\.\d*)?)\s*(ms|s|m|h)?\s*", text, re.IGNORECASE)
     if m is None:
         raise argparse.ArgumentTypeError(f"not a duration: {text!r} (try 20s, 500ms, 1m)")
-    return float(m.group(1)) * _UNITS[m.group(2) or ""]
+    return float(m.group(1)) * _UNITS[(m.group(2) or "").lower()]
 
 
-def _int_list(text: str) -> list[int]:
-    try:
-        values = [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"not a comma-separated list of integers: {text!r}"
-        ) from None
-    if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError("values must be >= 1")
-    return values
+def _positive_list(parse: Callable[[str], _N], what: str) -> Callable[[str], list[_N]]:
+    """An argparse type: a comma-separated list of ``what`` (read by ``parse``), each > 0."""
+
+    def read(text: str) -> list[_N]:
+        try:
+            values = [parse(v) for v in text.split(",") if v.strip()]
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"not a comma-separated list of {what}: {text!r}"
+            ) from None
+        if not values or min(values) <= 0:
+            raise argparse.ArgumentTypeError(f"{what} must be > 0")
+        return values
+
+    return read
 
 
-def _float_list(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"not a comma-separated list of numbers: {text!r}"
-        ) from None
-    if not values or min(values) <= 0:
-        raise argparse.ArgumentTypeError("rates must be > 0")
-    return values
+_int_list = _positive_list(int, "integers")
+_float_list = _positive_list(float, "numbers")
 
 
 async def run_bench(

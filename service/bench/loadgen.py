@@ -166,43 +166,49 @@ class Progress:
             self.stream.flush()
 
 
-async def _closed_loop(
-    client: httpx.AsyncClient,
-    path: str,
-    requests: Sequence[PreparedRequest],
-    run: StepRun,
-    t_step: float,
-) -> None:
-    cfg = run.config
+@dataclass
+class _Sender:
+    """Sends a step's requests in turn and keeps the samples of those started after warm-up."""
+
+    client: httpx.AsyncClient
+    path: str
+    requests: Sequence[PreparedRequest]
+    run: StepRun
+    t_step: float  # time.monotonic() when the step began
+    cursor: int = 0
+
+    def next_request(self) -> PreparedRequest:
+        req = self.requests[self.cursor % len(self.requests)]
+        self.cursor += 1
+        return req
+
+    async def send(self, req: PreparedRequest) -> None:
+        sample = await _send(self.client, self.path, req, self.t_step)
+        if sample.started_s >= self.run.config.warmup_s:
+            self.run.samples.append(sample)
+
+
+async def _closed_loop(sender: _Sender) -> None:
+    cfg, t_step = sender.run.config, sender.t_step
     measure_at = t_step + cfg.warmup_s
     end = measure_at + cfg.duration_s
     issued = 0
-    cursor = 0
 
     async def worker() -> None:
-        nonlocal issued, cursor
+        nonlocal issued
         while True:
             now = time.monotonic()
             if now >= end or (cfg.max_requests is not None and issued >= cfg.max_requests):
                 return
             if now >= measure_at:
                 issued += 1
-            req = requests[cursor % len(requests)]
-            cursor += 1
-            sample = await _send(client, path, req, t_step)
-            if sample.started_s >= cfg.warmup_s:
-                run.samples.append(sample)
+            await sender.send(sender.next_request())
 
     await asyncio.gather(*(worker() for _ in range(cfg.concurrency)))
 
 
-async def _open_loop(
-    client: httpx.AsyncClient,
-    path: str,
-    requests: Sequence[PreparedRequest],
-    run: StepRun,
-    t_step: float,
-) -> None:
+async def _open_loop(sender: _Sender) -> None:
+    run, t_step = sender.run, sender.t_step
     cfg = run.config
     if cfg.rate is None or cfg.rate <= 0:
         raise ValueError("open loop needs a rate > 0")
@@ -210,13 +216,7 @@ async def _open_loop(
     end = t_step + cfg.warmup_s + cfg.duration_s
     in_flight: set[asyncio.Task[None]] = set()
     issued = 0
-    cursor = 0
     next_at = t_step
-
-    async def one(req: PreparedRequest) -> None:
-        sample = await _send(client, path, req, t_step)
-        if sample.started_s >= cfg.warmup_s:
-            run.samples.append(sample)
 
     while next_at < end and (cfg.max_requests is None or issued < cfg.max_requests):
         delay = next_at - time.monotonic()
@@ -226,10 +226,9 @@ async def _open_loop(
         if len(in_flight) >= cfg.concurrency:
             run.dropped += int(measuring)
         else:
-            task = asyncio.create_task(one(requests[cursor % len(requests)]))
+            task = asyncio.create_task(sender.send(sender.next_request()))
             in_flight.add(task)
             task.add_done_callback(in_flight.discard)
-            cursor += 1
             issued += int(measuring)
         gap = 1.0 / cfg.rate
         next_at += rng.expovariate(cfg.rate) if cfg.arrival == "poisson" else gap
@@ -278,7 +277,7 @@ async def run_step(
             run.metrics_before = await scrape_batch_sizes(client)
         try:
             loop = _open_loop if config.rate is not None else _closed_loop
-            await loop(client, path, requests, run, t_step)
+            await loop(_Sender(client, path, requests, run, t_step))
         finally:
             watcher.cancel()
         shower.show(run, time.monotonic() - t_step, total_s, final=True)

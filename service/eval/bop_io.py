@@ -4,7 +4,8 @@ Layout (bop_toolkit ``docs/bop_datasets_format.md``)::
 
     DIR/models_eval/ or DIR/models/   models_info.json, obj_XXXXXX.ply   (mm)
     DIR/<split>/<scene_id:06d>/       scene_camera.json, scene_gt.json, scene_gt_info.json,
-                                      rgb/<im_id:06d>.png|jpg, depth/<im_id:06d>.png (uint16)
+                                      rgb/<im_id:06d>.png|jpg, depth/<im_id:06d>.png (uint16),
+                                      mask_visib/<im_id:06d>_<gt_id:06d>.png
 
 ``DIR`` may also be a split folder itself (holding the scene folders); models are then looked up
 in ``DIR`` and its parent. Poses are ``x_cam = R x_model + t`` with ``t`` in mm; a depth PNG times
@@ -51,13 +52,15 @@ RESULTS_HEADER = ["scene_id", "im_id", "obj_id", "score", "R", "t", "time"]
 @dataclass(frozen=True)
 class GtInstance:
     """One ground-truth instance: ``R_cam_from_obj`` (3, 3), ``t_cam_from_obj_mm`` (3,), and from
-    scene_gt_info ``visib_fract`` (1.0 when unknown) and ``bbox_visib`` (x, y, w, h px or None)."""
+    scene_gt_info ``visib_fract`` (1.0 when unknown), ``bbox_visib`` (x, y, w, h px or None) and
+    ``px_count_visib`` (visible pixels, None when unknown)."""
 
     obj_id: int
     R_cam_from_obj: NDArray[np.float64]
     t_cam_from_obj_mm: NDArray[np.float64]
     visib_fract: float = 1.0
     bbox_visib: tuple[float, float, float, float] | None = None
+    px_count_visib: int | None = None
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,9 @@ class BopDataset:
                     t_cam_from_obj_mm=np.asarray(g["cam_t_m2c"], dtype=np.float64).reshape(3),
                     visib_fract=float(info.get("visib_fract", 1.0)),
                     bbox_visib=box,
+                    px_count_visib=(
+                        int(info["px_count_visib"]) if "px_count_visib" in info else None
+                    ),
                 )
             )
         return out
@@ -174,6 +180,10 @@ class BopDataset:
             if p.exists():
                 return p
         raise InputError(f"scene {scene_id} image {im_id}: no rgb/{im_id:06d}.png or .jpg")
+
+    def mask_visib_path(self, scene_id: int, im_id: int, gt_id: int) -> Path:
+        """The visible-mask PNG of gt instance ``gt_id`` (its index in scene_gt.json)."""
+        return self.scene_dir(scene_id) / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"
 
     def depth_path(self, scene_id: int, im_id: int) -> Path | None:
         p = self.scene_dir(scene_id) / "depth" / f"{im_id:06d}.png"
@@ -233,14 +243,16 @@ def load_targets(path: str | Path) -> list[Target]:
         raise InputError(f"{path}: not a BOP targets list ({exc})") from exc
 
 
-def targets_from_gt(ds: BopDataset) -> list[Target]:
-    """One target per (image, object) with every gt instance of it (no visibility filter)."""
+def targets_from_gt(ds: BopDataset, visib_min: float = 0.1) -> list[Target]:
+    """One target per (image, object) counting its gt instances with ``visib_fract >=
+    visib_min``, as the BOP 2019 targets files were made; objects with none are no target."""
     out: list[Target] = []
     for scene_id in ds.scene_ids:
         for im_id in ds.image_ids(scene_id):
             counts: dict[int, int] = {}
             for g in ds.gt(scene_id, im_id):
-                counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
+                if g.visib_fract >= visib_min:
+                    counts[g.obj_id] = counts.get(g.obj_id, 0) + 1
             out.extend(Target(scene_id, im_id, o, n) for o, n in sorted(counts.items()))
     return out
 

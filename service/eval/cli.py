@@ -18,6 +18,7 @@ from typing import Any
 from service.errors import SextantError
 from service.eval.bop_io import load_targets, open_dataset, read_results_csv, targets_from_gt
 from service.eval.errors import compute_errors
+from service.eval.estimators import http_estimator, inprocess_estimator
 from service.eval.report import markdown_table, write_report
 from service.eval.runner import RunTimings, run_eval, speed_summary
 from service.eval.scoring import score_errors
@@ -78,8 +79,6 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def _estimator(args: argparse.Namespace) -> Any:
-    from service.eval.estimators import http_estimator, inprocess_estimator
-
     if args.url:
         return http_estimator(
             args.url, pipeline=args.pipeline, api_key=args.api_key, timeout_s=args.timeout

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import ShapeError
 
-__all__ = ["score_order", "match_greedy", "assign_greedy", "box_iou"]
+__all__ = ["score_order", "match_greedy", "assign_greedy", "box_iou", "count_box_matches"]
 
 
 def score_order(scores: ArrayLike, max_ests: int | None = None) -> NDArray[np.int64]:
@@ -92,3 +92,34 @@ def box_iou(a: ArrayLike, b: ArrayLike) -> float:
         return 0.0
     inter = iw * ih
     return inter / (aw * ah + bw * bh - inter)
+
+
+def count_box_matches(
+    iou: ArrayLike, order: ArrayLike, gt_valid: ArrayLike, threshold: float
+) -> tuple[int, int]:
+    """(true positives, false positives) of greedy detection matching.
+
+    Estimates are visited in ``order``; each takes the free gt with the highest IoU when that
+    IoU is >= ``threshold``. Taking a valid gt is a true positive, taking another gt is neither,
+    and taking none is a false positive (bop_toolkit ``score.calc_pose_detection_scores``).
+
+    Args:
+        iou: (E, G) IoU of estimate e's box with gt g's box.
+        order: indices of the estimates to visit, best first.
+        gt_valid: (G,) bool, the gts that count.
+    """
+    m = np.asarray(iou, dtype=np.float64)
+    valid = np.asarray(gt_valid, bool).reshape(-1)
+    if m.ndim != 2 or m.shape[1] != valid.size:
+        raise ShapeError(f"iou must be (E, {valid.size}), got {m.shape}", field="iou")
+    free = np.ones(valid.size, bool)
+    tp = fp = 0
+    for i in np.asarray(order, dtype=np.int64).reshape(-1):
+        cand = np.where(free & (m[i] >= threshold), m[i], -1.0)
+        if cand.size and cand.max() >= threshold:
+            g = int(np.argmax(cand))
+            free[g] = False
+            tp += int(valid[g])
+        else:
+            fp += 1
+    return tp, fp

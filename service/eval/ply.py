@@ -1,8 +1,8 @@
 """PLY mesh reading for BOP object models (ASCII and binary, little or big endian).
 
-Reads the ``vertex`` element's ``x, y, z`` (and ``red, green, blue`` when present) and the
-``face`` element's vertex-index list (polygons are fan-triangulated); other elements and
-properties are parsed and dropped. BOP models are in millimetres.
+Reads the ``vertex`` element's ``x, y, z`` (and ``nx, ny, nz`` and ``red, green, blue`` when
+present) and the ``face`` element's vertex-index list (polygons are fan-triangulated); other
+elements and properties are parsed and dropped. BOP models are in millimetres.
 """
 
 from __future__ import annotations
@@ -40,11 +40,13 @@ _PLY_TYPES = {
 @dataclass(frozen=True)
 class PlyMesh:
     """A triangle mesh: ``vertices_mm`` (N, 3) float64 in the object frame, ``faces`` (F, 3)
-    int64 vertex indices, ``colors`` (N, 3) uint8 RGB or None."""
+    int64 vertex indices, ``colors`` (N, 3) uint8 RGB or None, ``normals`` (N, 3) float64
+    vertex normals as stored (object frame) or None."""
 
     vertices_mm: NDArray[np.float64]
     faces: NDArray[np.int64]
     colors: NDArray[np.uint8] | None = None
+    normals: NDArray[np.float64] | None = None
 
 
 @dataclass
@@ -201,9 +203,12 @@ def load_ply(path: str | Path) -> PlyMesh:
     colors = None
     if all(k in vert for k in ("red", "green", "blue")):
         colors = np.stack([vert["red"], vert["green"], vert["blue"]], axis=1).astype(np.uint8)
+    normals = None
+    if all(k in vert for k in ("nx", "ny", "nz")):
+        normals = np.stack([vert["nx"], vert["ny"], vert["nz"]], axis=1).astype(np.float64)
     face = data.get("face", {})
     idx = face.get("vertex_indices", face.get("vertex_index"))
     faces = _triangulate(idx) if idx is not None and len(idx) else np.zeros((0, 3), np.int64)
     if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise InputError(f"{path}: PLY face index out of range")
-    return PlyMesh(vertices_mm=vertices, faces=faces, colors=colors)
+    return PlyMesh(vertices_mm=vertices, faces=faces, colors=colors, normals=normals)

@@ -30,11 +30,14 @@ def _rasterise_chunk(
     origin: tuple[int, int],
     uv: NDArray[np.float64],
     z: NDArray[np.float64],
-    x0: NDArray[np.int64],
-    y0: NDArray[np.int64],
-    nx: NDArray[np.int64],
-    ny: NDArray[np.int64],
+    boxes: NDArray[np.int64],
 ) -> None:
+    """Draw the triangles ``uv`` (M, 3, 2) px, vertex depths ``z`` (M, 3) mm, into ``zbuf``.
+
+    ``boxes`` (M, 4): each triangle's pixel box as ``(x0, y0, nx, ny)``, its first column and
+    row and its width and height in pixels.
+    """
+    x0, y0, nx, ny = boxes.T
     counts = nx * ny
     total = int(counts.sum())
     if total == 0:
@@ -119,6 +122,7 @@ def render_depth(
     x0i, y0i = x0[ok].astype(np.int64), y0[ok].astype(np.int64)
     nx = x1[ok].astype(np.int64) - x0i + 1
     ny = y1[ok].astype(np.int64) - y0i + 1
+    boxes = np.stack([x0i, y0i, nx, ny], axis=1)
     counts = nx * ny
     if len(counts) == 0:
         return out
@@ -134,7 +138,7 @@ def render_depth(
         end = int(np.searchsorted(csum, base + _MAX_CANDIDATES, side="right"))
         end = max(end, start + 1)
         sl = slice(start, end)
-        _rasterise_chunk(zbuf, (ox, oy), uv[sl], z_tri[sl], x0i[sl], y0i[sl], nx[sl], ny[sl])
+        _rasterise_chunk(zbuf, (ox, oy), uv[sl], z_tri[sl], boxes[sl])
         start = end
     zbuf[np.isinf(zbuf)] = 0.0
     out[oy : oy + zbuf.shape[0], ox : ox + zbuf.shape[1]] = zbuf

@@ -2,10 +2,14 @@
 
 Rules (see docs/evaluation.md for sources):
 
-- Valid ground truths: instances of a target object with ``visib_fract >= 0.1`` (BOP's
-  ``visib_gt_min``); the others are not required and, as in BOP's pose matching, cannot be
-  matched by a pose (only the detection rule below lets them absorb an estimate). The number of
-  targets of an object is its number of valid gt instances.
+- Valid ground truths follow ``bop_toolkit``'s BOP 2019 evaluation (``eval_bop19_pose.py``
+  sets ``visib_gt_min = -1``): for each target (image, object, ``inst_count``) the
+  ``inst_count`` most visible gt instances of the object are valid, whatever their
+  ``visib_fract`` (ties keep the gt order); the others are not required and cannot be matched
+  by a pose. The number of targets of an object is its number of valid gt instances, so a
+  target listed in the targets file counts even when its gt is less than 10% visible. Without a
+  targets file, ``bop_io.targets_from_gt`` makes one target per (image, object) counting the
+  instances with ``visib_fract >= 0.1``, as the BOP 2019 targets files were made.
 - BOP 2019 recall under an error threshold: greedy matching (``matching.match_greedy``) of the
   top ``inst_count`` estimates; recall = matched valid gts / valid gts, pooled over all targets
   (BOP's ``scores["recall"]``). AR_MSSD averages it over thresholds 0.05..0.5 x diameter, AR_MSPD
@@ -19,7 +23,7 @@ Rules (see docs/evaluation.md for sources):
   of valid gts under the threshold; the AUC is ``metrics.auc_add`` over those errors.
 - Detection: an estimate's box is the bounding box of its projected model points; greedy by score,
   it matches the free gt of its object with the highest IoU of projected model boxes (gt pose),
-  when that IoU is >= 0.5. Matched to a valid gt: true positive; to a gt with visib_fract < 0.1:
+  when that IoU is >= 0.5. Matched to a valid gt: true positive; to a gt that is not valid:
   ignored; unmatched: false positive. Precision = TP / (TP + FP), recall = TP / valid gts.
 """
 
@@ -31,12 +35,13 @@ from typing import Any
 import numpy as np
 
 from service.eval.errors import VSD_TAUS, ImageObjectErrors
-from service.eval.matching import match_greedy, score_order
+from service.eval.matching import count_box_matches, match_greedy, score_order
 from service.geometry.metrics import auc_add
 from service.geometry.symmetries import has_symmetries
 
 __all__ = [
     "score_errors",
+    "valid_gts",
     "VISIB_GT_MIN",
     "MSSD_THS",
     "MSPD_THS_PX",
@@ -56,6 +61,14 @@ DET_IOU = 0.5
 CURVE_THRESHOLDS_MM = tuple(float(x) for x in np.linspace(0.0, AUC_MAX_MM, 101))
 
 
+def valid_gts(gt_visib: np.ndarray, inst_count: int) -> np.ndarray:
+    """(G,) bool: the ``inst_count`` most visible gts (bop_toolkit, ``visib_gt_min = -1``)."""
+    visib = np.asarray(gt_visib, dtype=np.float64).reshape(-1)
+    valid = np.zeros(visib.size, dtype=bool)
+    valid[np.argsort(-visib, kind="stable")[: max(0, inst_count)]] = True
+    return valid
+
+
 def _tp_count(e: ImageObjectErrors, err: np.ndarray, th: float, valid: np.ndarray) -> int:
     # As bop_toolkit's match_poses: only valid gts can be matched at all.
     return int(np.count_nonzero(match_greedy(err, e.scores, th, valid, e.inst_count) >= 0))
@@ -67,7 +80,7 @@ def _bop_recalls(
     """Per object, matched valid gt counts per threshold: {'mssd': {obj: (10,)}, ...}."""
     out: dict[str, dict[int, np.ndarray]] = {"mssd": {}, "mspd": {}, "vsd": {}}
     for e in errs:
-        valid = e.gt_visib >= VISIB_GT_MIN
+        valid = valid_gts(e.gt_visib, e.inst_count)
         d = diam[e.obj_id]
         mssd = np.array([_tp_count(e, e.errors["mssd"], th * d, valid) for th in MSSD_THS])
         scale = e.image_width / 640.0
@@ -87,7 +100,7 @@ def _bop_recalls(
 
 def _classic_errors(e: ImageObjectErrors, max_add_mm: float) -> dict[str, np.ndarray]:
     """Per valid gt: the errors of its assigned estimate (inf when none)."""
-    valid = e.gt_visib >= VISIB_GT_MIN
+    valid = valid_gts(e.gt_visib, e.inst_count)
     G = len(valid)
     res = {k: np.full(G, np.inf) for k in ("add", "proj", "re_deg", "te_cm")}
     if len(e.scores) and G:
@@ -102,19 +115,9 @@ def _classic_errors(e: ImageObjectErrors, max_add_mm: float) -> dict[str, np.nda
 
 def _detections(e: ImageObjectErrors) -> tuple[int, int]:
     """(true positives, false positives) of one target under the box-IoU rule."""
-    valid = e.gt_visib >= VISIB_GT_MIN
-    iou = e.errors["box_iou"]
-    free = np.ones(len(valid), bool)
-    tp = fp = 0
-    for i in score_order(e.scores, e.inst_count):
-        cand = np.where(free & (iou[i] >= DET_IOU), iou[i], -1.0)
-        if cand.size and cand.max() >= DET_IOU:
-            g = int(np.argmax(cand))
-            free[g] = False
-            tp += int(valid[g])
-        else:
-            fp += 1
-    return tp, fp
+    valid = valid_gts(e.gt_visib, e.inst_count)
+    order = score_order(e.scores, e.inst_count)
+    return count_box_matches(e.errors["box_iou"], order, valid, DET_IOU)
 
 
 def _ratio(a: float, b: float) -> float | None:
@@ -130,7 +133,7 @@ def score_errors(
     obj_ids = sorted(diam)
     n_valid = {o: 0 for o in obj_ids}
     for e in errs:
-        n_valid[e.obj_id] += int(np.sum(e.gt_visib >= VISIB_GT_MIN))
+        n_valid[e.obj_id] += int(np.sum(valid_gts(e.gt_visib, e.inst_count)))
     total_valid = sum(n_valid.values())
     vsd_available = bool(errs) and all(e.vsd is not None for e in errs)
     tps = _bop_recalls(errs, diam)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -18,6 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import all_finite, as_intrinsics, as_points, as_weights
+from service.geometry.ransac import adaptive_iterations
 
 __all__ = ["PnPResult", "solve_pnp_ransac", "solve_pnp_uncertainty"]
 
@@ -48,6 +50,21 @@ class PnPResult:
     num_inliers: int
 
 
+class _Correspondences(NamedTuple):
+    """The correspondences a solve works on, with the camera: ``P`` (n, 3) object points, mm;
+    ``uv`` (n, 2) image points, px; ``K`` (3, 3) pinhole intrinsics, px."""
+
+    P: NDArray[np.float64]
+    uv: NDArray[np.float64]
+    K: NDArray[np.float64]
+
+    def subset(self, keep: NDArray[np.bool_]) -> _Correspondences:
+        """The rows where ``keep`` (n,) is True (no copy when it is True everywhere)."""
+        if np.count_nonzero(keep) == keep.size:
+            return self
+        return _Correspondences(self.P[keep], self.uv[keep], self.K)
+
+
 def _check_inputs(
     pts_obj_mm: ArrayLike, uv_px: ArrayLike, K: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -72,8 +89,9 @@ def _usable_indices(
     return np.flatnonzero(usable)
 
 
-def _check_spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> None:
+def _check_spread(corr: _Correspondences) -> None:
     """DegenerateInput when the object points are (near) collinear or the image points coincide."""
+    P, uv = corr.P, corr.uv
     c = P - P.sum(axis=0) * (1.0 / P.shape[0])
     (a, b, d), (_, e, f), (_, _, g) = (c.T @ c).tolist()
     # second invariant of the scatter matrix = sum of the products of its eigenvalue pairs:
@@ -87,13 +105,10 @@ def _check_spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> None:
 
 
 def _sq_errors(
-    P: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    K: NDArray[np.float64],
-    R: NDArray[np.float64],
-    t: NDArray[np.float64],
+    corr: _Correspondences, R: NDArray[np.float64], t: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """Squared reprojection errors (px^2) for one pose; ``inf`` at or behind the camera."""
+    """(n,) squared reprojection errors (px^2) for one pose; ``inf`` at or behind the camera."""
+    P, uv, K = corr.P, corr.uv, corr.K
     X = P @ R.T + t
     z = X[:, 2]
     front = z > 0
@@ -108,18 +123,14 @@ def _sq_errors(
 
 
 def _sq_errors_batch(
-    P: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    K: NDArray[np.float64],
-    R: NDArray[np.float64],
-    t: NDArray[np.float64],
+    corr: _Correspondences, R: NDArray[np.float64], t: NDArray[np.float64]
 ) -> NDArray[np.float64]:
-    """(H, N) squared reprojection errors for a stack of H poses ``R (H,3,3)``, ``t (H,3)``."""
-    X = np.matmul(P, R.transpose(0, 2, 1)) + t[:, None, :]
+    """(H, n) squared reprojection errors for a stack of H poses ``R (H,3,3)``, ``t (H,3)``."""
+    X = np.matmul(corr.P, R.transpose(0, 2, 1)) + t[:, None, :]
     z = X[..., 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        proj = (X @ K[:2].T) / z[..., None]
-    e2 = ((proj - uv) ** 2).sum(axis=2)
+        proj = (X @ corr.K[:2].T) / z[..., None]
+    e2 = ((proj - corr.uv) ** 2).sum(axis=2)
     e2[~(z > 0)] = np.inf
     return e2
 
@@ -142,9 +153,7 @@ def _solve(
 
 
 def _lm_refine(
-    P: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    K: NDArray[np.float64],
+    corr: _Correspondences,
     rvec: NDArray[np.float64],
     tvec: NDArray[np.float64],
     *,
@@ -158,6 +167,7 @@ def _lm_refine(
     Cholesky factor of an inverse covariance, giving the Mahalanobis error). The Jacobian is
     OpenCV's analytic one from ``cv2.projectPoints``.
     """
+    P, uv, K = corr.P, corr.uv, corr.K
     n = P.shape[0]
     sw2 = None if sqrt_w is None else np.repeat(sqrt_w, 2)
     uv_flat = uv.reshape(-1)
@@ -217,21 +227,8 @@ def _lm_refine(
     return rv, tv
 
 
-def _adaptive_iterations(inlier_ratio: float, confidence: float, cap: int) -> int:
-    if inlier_ratio >= 1.0:
-        return 1
-    if inlier_ratio <= 0.0:
-        return cap
-    p_good = inlier_ratio**_SAMPLE
-    if p_good <= 1e-12:
-        return cap
-    return min(cap, max(1, math.ceil(math.log(1.0 - confidence) / math.log1p(-p_good))))
-
-
 def _finish(
-    P: NDArray[np.float64],
-    uv: NDArray[np.float64],
-    K: NDArray[np.float64],
+    corr: _Correspondences,
     rvec: NDArray[np.float64],
     tvec: NDArray[np.float64],
     inliers: NDArray[np.bool_],
@@ -240,10 +237,12 @@ def _finish(
     min_inliers: int,
     e2_all: NDArray[np.float64] | None = None,
 ) -> PnPResult:
+    """The result for the pose ``(rvec, tvec)`` and its ``inliers`` (n,) among ``corr``, whose
+    rows are ``usable_idx`` (n,) of the caller's ``n_total`` correspondences."""
     R = _rotation(rvec)
     t = tvec.reshape(3).copy()
     # a non-finite R or t makes these errors non-finite too: one check covers all three
-    e2 = _sq_errors(P[inliers], uv[inliers], K, R, t) if e2_all is None else e2_all[inliers]
+    e2 = _sq_errors(corr.subset(inliers), R, t) if e2_all is None else e2_all[inliers]
     count = int(np.count_nonzero(inliers))
     if count < min_inliers:
         raise SolverFailed(f"PnP kept {count} inliers, fewer than min_inliers={min_inliers}")
@@ -312,12 +311,13 @@ def solve_pnp_ransac(
             f"PnP needs at least 4 usable correspondences, got {n}", field="pts_obj_mm"
         )
     if n == n_total:
-        P, uv = P_all, uv_all
+        corr = _Correspondences(P_all, uv_all, Km)
         w = w_all
     else:
-        P, uv = P_all[usable_idx], uv_all[usable_idx]
+        corr = _Correspondences(P_all[usable_idx], uv_all[usable_idx], Km)
         w = None if w_all is None else w_all[usable_idx]
-    _check_spread(P, uv)
+    _check_spread(corr)
+    P, uv = corr.P, corr.uv
     min_inliers = max(4, int(min_inliers))
     thr2 = float(reprojection_px) ** 2
 
@@ -327,13 +327,13 @@ def solve_pnp_ransac(
     best_cost = math.inf
     inliers = np.zeros(n, dtype=bool)
     if best is not None:
-        e2 = _sq_errors(P, uv, Km, _rotation(best[0]), best[1])
+        e2 = _sq_errors(corr, _rotation(best[0]), best[1])
         inliers = e2 < thr2
         best_cost = float(np.minimum(e2, thr2).sum())
 
     if not inliers.all() and n > _SAMPLE:
         rng = np.random.default_rng(seed)
-        needed = _adaptive_iterations(inliers.sum() / n, confidence, iterations)
+        needed = adaptive_iterations(inliers.sum() / n, _SAMPLE, confidence, iterations)
         done = 0
         while done < min(needed, iterations):
             m = min(_CHUNK, iterations - done)
@@ -351,14 +351,14 @@ def solve_pnp_ransac(
             done += m
             if not Rs:
                 continue
-            e2b = _sq_errors_batch(P, uv, Km, np.stack(Rs), np.stack([s[1] for s in ts]))
+            e2b = _sq_errors_batch(corr, np.stack(Rs), np.stack([s[1] for s in ts]))
             costs = np.minimum(e2b, thr2).sum(axis=1)
             h = int(np.argmin(costs))
             if costs[h] < best_cost:
                 best_cost = float(costs[h])
                 best = ts[h]
                 inliers = e2b[h] < thr2
-                needed = _adaptive_iterations(inliers.sum() / n, confidence, iterations)
+                needed = adaptive_iterations(inliers.sum() / n, _SAMPLE, confidence, iterations)
 
     if best is None or inliers.sum() < min_inliers:
         raise SolverFailed(
@@ -369,15 +369,15 @@ def solve_pnp_ransac(
     if refine:
         for _ in range(2):  # refine, re-select inliers, refine once more if the set changed
             sw = None if w is None else np.sqrt(w[inliers])
-            rvec, tvec = _lm_refine(P[inliers], uv[inliers], Km, rvec, tvec, sqrt_w=sw)
-            e2_final = _sq_errors(P, uv, Km, _rotation(rvec), tvec)
+            rvec, tvec = _lm_refine(corr.subset(inliers), rvec, tvec, sqrt_w=sw)
+            e2_final = _sq_errors(corr, _rotation(rvec), tvec)
             new = e2_final < thr2
             if np.array_equal(new, inliers):
                 break
             if np.count_nonzero(new) < min_inliers:
                 break  # keep the refined set
             inliers = new
-    return _finish(P, uv, Km, rvec, tvec, inliers, usable_idx, n_total, min_inliers, e2_final)
+    return _finish(corr, rvec, tvec, inliers, usable_idx, n_total, min_inliers, e2_final)
 
 
 def _whitening_from_cov(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -467,10 +467,9 @@ def solve_pnp_uncertainty(
         )
     R0 = np.asarray(init.R_cam_from_obj, dtype=np.float64)
     rvec0 = np.asarray(cv2.Rodrigues(R0)[0], dtype=np.float64).reshape(3)
-    P, uv = P_all[idx], uv_all[idx]
-    _check_spread(P, uv)
+    corr = _Correspondences(P_all[idx], uv_all[idx], Km)
+    _check_spread(corr)
     rvec, tvec = _lm_refine(
-        P, uv, Km, rvec0, np.asarray(init.t_cam_from_obj_mm, np.float64), whiten=W_all[idx]
+        corr, rvec0, np.asarray(init.t_cam_from_obj_mm, np.float64), whiten=W_all[idx]
     )
-    inl = np.ones(idx.size, dtype=bool)
-    return _finish(P, uv, Km, rvec, tvec, inl, idx, n_total, 4)
+    return _finish(corr, rvec, tvec, np.ones(idx.size, dtype=bool), idx, n_total, 4)

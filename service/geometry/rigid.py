@@ -17,11 +17,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import as_points, as_weights
+from service.geometry.ransac import adaptive_iterations
 
 __all__ = ["RigidFit", "kabsch", "umeyama", "fit_rigid_ransac"]
 
 _RANK_RATIO = 1e-9  # second singular value of the cross-covariance below this * first: rank <= 1
 _CHUNK = 64  # RANSAC hypotheses fitted and scored at once
+_SAMPLE = 3  # points of a minimal rigid or similarity fit
 
 
 @dataclass(frozen=True)
@@ -185,15 +187,6 @@ def _batch_fit(
     return R, t, s, ok
 
 
-def _adaptive_iterations(ratio: float, confidence: float, cap: int) -> int:
-    if ratio >= 1.0:
-        return 1
-    p_good = ratio**3
-    if p_good <= 1e-12:
-        return cap
-    return min(cap, max(1, math.ceil(math.log(1.0 - confidence) / math.log1p(-p_good))))
-
-
 def fit_rigid_ransac(
     src: ArrayLike,
     dst: ArrayLike,
@@ -259,9 +252,9 @@ def fit_rigid_ransac(
         m = min(_CHUNK, iterations - done)
         done += m
         if p is None:
-            samples = rng.integers(0, n, size=(m, 3))
+            samples = rng.integers(0, n, size=(m, _SAMPLE))
         else:
-            samples = rng.choice(n, size=(m, 3), p=p)
+            samples = rng.choice(n, size=(m, _SAMPLE), p=p)
         distinct = (
             (samples[:, 0] != samples[:, 1])
             & (samples[:, 0] != samples[:, 2])
@@ -283,7 +276,8 @@ def fit_rigid_ransac(
         if costs[h] < best_cost:
             best_cost = float(costs[h])
             best_inliers = e2[h] < thr2
-            needed = _adaptive_iterations(float(best_inliers.mean()), confidence, iterations)
+            ratio = float(best_inliers.mean())
+            needed = adaptive_iterations(ratio, _SAMPLE, confidence, iterations)
     if not any_valid:
         raise DegenerateInput(
             "every 3-point sample is collinear: the points are degenerate", field="src"

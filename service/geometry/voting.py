@@ -185,7 +185,7 @@ def vote_keypoints(
     best_q = np.stack([bx * bx, by * by, bx * by, bx, by, np.ones_like(bx)], axis=1)
     q = np.einsum("ki,kip->kp", best_q.astype(np.float32), pix_q)
     inl_best = (np.minimum(dot, q) > 0) & good
-    means = _line_intersections(px, py, vx, vy, inl_best, np.stack([bx, by], axis=1))
+    means = _line_intersections(px, py, v, inl_best, np.stack([bx, by], axis=1))
 
     wts = counts.astype(np.float64)
     wsum = wts.sum(axis=1)
@@ -200,13 +200,16 @@ def vote_keypoints(
 def _line_intersections(
     px: NDArray[np.float32],
     py: NDArray[np.float32],
-    vx: NDArray[np.float32],
-    vy: NDArray[np.float32],
+    v: NDArray[np.float32],
     inl: NDArray[np.bool_],
     fallback: NDArray[np.float64],
 ) -> NDArray[np.float64]:
-    """Per keypoint, the point minimising the squared distances to the inlier pixels' lines."""
-    n = np.stack([-vy, vx], axis=1).astype(np.float64)  # (K, 2, P) line normals
+    """Per keypoint, the point minimising the squared distances to the inlier pixels' lines.
+
+    ``px, py`` (P,) pixel coordinates; ``v`` (K, 2, P) unit directions of the pixels' lines;
+    ``inl`` (K, P) the pixels that count; ``fallback`` (K, 2) where the lines are near parallel.
+    """
+    n = np.stack([-v[:, 1], v[:, 0]], axis=1).astype(np.float64)  # (K, 2, P) line normals
     nw = n * inl.astype(np.float64)[:, None, :]
     b = n[:, 0] * px + n[:, 1] * py  # (K, P) n . p
     A = np.matmul(nw, n.transpose(0, 2, 1))  # (K, 2, 2) sum of w n n^T

@@ -12,7 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.errors import InferenceError, SextantError
-from service.pipeline.detector import Detections, decode_end2end, decode_yolov8
+from service.kinds.detect import DecodeParams
+from service.kinds.registry import KINDS, detector_kind, pose_kind
+from service.pipeline.detector import Detections, in_image
 from service.pipeline.preprocess import Letterbox
 from service.store.loader import LoadedModel
 
@@ -35,51 +37,39 @@ def _item_error(exc: Exception) -> Exception:
     return exc if isinstance(exc, SextantError) else InferenceError(str(exc))
 
 
+def _image_outputs(out: dict[str, np.ndarray], b: int, n: int) -> dict[str, np.ndarray]:
+    """Image ``b``'s rows of a detector call on ``n`` images."""
+    for name, arr in out.items():
+        if arr.ndim < 1 or arr.shape[0] != n:
+            raise InferenceError(
+                f"detector output {name!r} has shape {list(arr.shape)} for {n} images"
+            )
+    return {name: arr[b] for name, arr in out.items()}
+
+
 class DetectorBatch:
-    """``run_batch`` for a detector model."""
+    """``run_batch`` for a detector model: one call for the images, the kind's decode per image."""
 
     def __init__(self, model: LoadedModel) -> None:
         self.model = model
         m = model.manifest
         self.input_name = m.inputs[0].name
-        self.num_classes = len(m.classes)
-        self.post = m.postprocess
+        self._decode = detector_kind(m.kind).decode
+        self._params = DecodeParams(
+            num_classes=len(m.classes),
+            score_threshold=m.postprocess.score_threshold,
+            iou_threshold=m.postprocess.iou_threshold,
+            max_detections=m.postprocess.max_detections,
+        )
 
     def __call__(self, jobs: list[DetectorJob]) -> Sequence[Detections | Exception]:
         x = np.stack([j.tensor for j in jobs]).astype(np.float32, copy=False)
         out = self.model.session.run({self.input_name: x})
-        m = self.model.manifest
         results: list[Detections | Exception] = []
         for b, job in enumerate(jobs):
             try:
-                if m.kind == "yolov8":
-                    raw = next(iter(out.values()))
-                    if raw.shape[0] != len(jobs):
-                        raise InferenceError(
-                            f"detector returned batch {raw.shape[0]} for {len(jobs)} images"
-                        )
-                    det = decode_yolov8(
-                        raw[b],
-                        num_classes=self.num_classes,
-                        score_threshold=self.post.score_threshold,
-                        iou_threshold=self.post.iou_threshold,
-                        max_detections=self.post.max_detections,
-                    )
-                else:
-                    det = decode_end2end(
-                        out["boxes"][b],
-                        out["scores"][b],
-                        out["labels"][b],
-                        num_classes=self.num_classes,
-                        score_threshold=self.post.score_threshold,
-                        max_detections=self.post.max_detections,
-                    )
-                h, w = job.image_hw
-                boxes = job.letterbox.to_image_xyxy(det.boxes_xyxy)
-                boxes[:, [0, 2]] = np.clip(boxes[:, [0, 2]], 0, w)
-                boxes[:, [1, 3]] = np.clip(boxes[:, [1, 3]], 0, h)
-                keep = (boxes[:, 2] - boxes[:, 0] >= 1) & (boxes[:, 3] - boxes[:, 1] >= 1)
-                results.append(Detections(boxes[keep], det.scores[keep], det.class_idx[keep]))
+                det = self._decode(_image_outputs(out, b, len(jobs)), self._params)
+                results.append(in_image(det, job.letterbox, job.image_hw))
             except Exception as exc:
                 results.append(_item_error(exc))
         return results
@@ -99,7 +89,7 @@ class PoseBatch:
 
     def __init__(self, model: LoadedModel) -> None:
         self.model = model
-        self.has_points = model.manifest.input("points") is not None
+        self.has_points = "points" in pose_kind(model.manifest.kind).contract.inputs
 
     def __call__(self, jobs: list[PoseJob]) -> Sequence[dict[str, np.ndarray] | Exception]:
         feeds = {"image": np.stack([j.image for j in jobs]).astype(np.float32, copy=False)}
@@ -132,3 +122,14 @@ class PoseBatch:
         h, w = pre.input_size
         pts = np.zeros((pre.num_points, 3), np.float32) if self.has_points else None
         return PoseJob(image=np.zeros((3, h, w), np.float32), points=pts, class_row=0)
+
+
+_BY_ROLE: dict[str, type[DetectorBatch] | type[PoseBatch]] = {
+    "detector": DetectorBatch,
+    "pose": PoseBatch,
+}
+
+
+def batch_function(model: LoadedModel) -> DetectorBatch | PoseBatch:
+    """The ``run_batch`` of a model, chosen by its kind's role."""
+    return _BY_ROLE[KINDS[model.manifest.kind].role](model)

@@ -1,7 +1,8 @@
 """Image -> network-input tensors: letterboxing for the detector, square crops for pose models.
 
 The conventions here are the model contracts (docs/model-contracts.md); test fixtures and training
-code import them so that all sides agree to the pixel.
+code import them so that all sides agree to the pixel. The crop window itself lives in
+``service.kinds.crop`` (the pose kinds' solve steps read it) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -10,6 +11,19 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from service.kinds.crop import CropWindow, crop_window
+
+__all__ = [
+    "LETTERBOX_FILL",
+    "CropWindow",
+    "Letterbox",
+    "Normalisation",
+    "crop_and_resize",
+    "crop_window",
+    "letterbox_image",
+    "letterbox_params",
+]
 
 LETTERBOX_FILL = 114
 
@@ -72,31 +86,6 @@ def letterbox_image(
     px, py = int(lb.pad_x), int(lb.pad_y)
     out[py : py + new_h, px : px + new_w] = resized
     return out, lb
-
-
-@dataclass(frozen=True)
-class CropWindow:
-    """A square window of the image: image pixel ``u = x0 + x_norm * side``."""
-
-    x0: float
-    y0: float
-    side: float
-
-    def to_image_px(self, pts_norm: np.ndarray) -> np.ndarray:
-        """(..., 2) crop-normalised coordinates -> image pixels."""
-        return np.asarray(pts_norm, dtype=np.float64) * self.side + np.array([self.x0, self.y0])
-
-    def to_crop_norm(self, uv_px: np.ndarray) -> np.ndarray:
-        """(..., 2) image pixels -> crop-normalised coordinates."""
-        return (np.asarray(uv_px, dtype=np.float64) - np.array([self.x0, self.y0])) / self.side
-
-
-def crop_window(box_xyxy: np.ndarray | tuple[float, ...], padding: float) -> CropWindow:
-    """Square window of side ``padding * max(w, h)`` centred on the box centre."""
-    x1, y1, x2, y2 = (float(v) for v in box_xyxy)
-    side = max(padding * max(x2 - x1, y2 - y1), 1.0)
-    cx, cy = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
-    return CropWindow(x0=cx - 0.5 * side, y0=cy - 0.5 * side, side=side)
 
 
 def crop_and_resize(rgb_hwc_u8: np.ndarray, window: CropWindow, size: int) -> np.ndarray:

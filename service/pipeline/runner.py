@@ -13,8 +13,9 @@ from service.batching.worker import BatchWorker, ItemTiming
 from service.errors import DepthError, GeometryError, InputError
 from service.geometry.backproject import backproject_depth, sample_points
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
+from service.kinds.registry import pose_kind
+from service.kinds.solve import CropContext, Solution
 from service.pipeline.detector import Detections
-from service.pipeline.kinds import SOLVERS, CropContext, Solution
 from service.pipeline.models import DetectorJob, PoseJob
 from service.pipeline.preprocess import (
     Normalisation,
@@ -23,7 +24,7 @@ from service.pipeline.preprocess import (
     letterbox_image,
 )
 from service.pipeline.refine import refine_with_depth
-from service.store.contracts import CONTRACTS
+from service.poses import Pose, SolverInfo
 from service.store.loader import LoadedModel
 from service.store.manifest import ModelManifest, PipelineManifest
 from service.store.objects import ObjectSet
@@ -48,28 +49,7 @@ class PoseQuery:
     refine: str = "none"
 
 
-@dataclass(frozen=True)
-class SolverInfo:
-    method: str
-    inliers: int
-    reprojection_error_px: float | None
-    fit_rmse_mm: float | None
-    refined: bool
-
-
-@dataclass(frozen=True)
-class PoseEstimate:
-    object_id: int
-    object_name: str
-    confidence: float
-    detection_score: float
-    bbox_xyxy: tuple[float, float, float, float]
-    R_cam_from_obj: np.ndarray
-    t_cam_from_obj_m: np.ndarray
-    quaternion_xyzw: np.ndarray
-    cuboid_px: np.ndarray  # (9, 2)
-    size_m: tuple[float, float, float] | None
-    solver: SolverInfo
+PoseEstimate = Pose  # one estimated pose (service.poses)
 
 
 @dataclass
@@ -114,10 +94,15 @@ class PosePipeline:
         self.detector_worker = detector_worker
         self.pose_worker = pose_worker
         self.kind = pose_model.manifest.kind
-        self.needs_depth = CONTRACTS[self.kind].needs_depth
-        self._solve = SOLVERS[self.kind]
+        kind = pose_kind(self.kind)
+        self.needs_depth = kind.contract.needs_depth
+        self._solve = kind.solve
         self._det_norm = _normalisation(detector.manifest)
         self._pose_norm = _normalisation(pose_model.manifest)
+        cap = manifest.max_instances_per_object
+        self.max_instances: dict[int, int | None] = {
+            o.id: cap if cap is not None else o.max_instances for o in objects.objects.values()
+        }
 
     @property
     def name(self) -> str:
@@ -136,11 +121,15 @@ class PosePipeline:
         size = pre.input_size[0]
         det_classes = self.detector.manifest.classes
         crops: list[_Crop] = []
+        taken: dict[int, int] = {}  # crops per object: the best-scored up to its max_instances
         for i in np.argsort(-det.scores, kind="stable"):
             if len(crops) >= q.max_detections:
                 break
             oid = det_classes[int(det.class_idx[i])]
             if (q.objects is not None and oid not in q.objects) or oid not in pm.classes:
+                continue
+            cap = self.max_instances.get(oid)
+            if cap is not None and taken.get(oid, 0) >= cap:
                 continue
             score = float(det.scores[i])
             if score < q.min_confidence:
@@ -176,6 +165,7 @@ class PosePipeline:
             row = pm.classes.index(oid)
             job = PoseJob(image=image, points=pts_centred, class_row=row)
             crops.append(_Crop(ctx, job, oid, box, score, observed_mm))  # type: ignore[arg-type]
+            taken[oid] = taken.get(oid, 0) + 1
         return crops
 
     # -- stage 3: geometry --------------------------------------------------------------------

@@ -1,67 +1,49 @@
-"""Per-kind tensor contracts (docs/model-contracts.md), checked against every manifest at load."""
+"""Manifests checked against their kind's record (``service.kinds.registry``) at load."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from service.errors import ManifestError
+from service.kinds.registry import KINDS, Contract, DetectorKind, PoseKind
 from service.store.manifest import ModelManifest
 
 
-@dataclass(frozen=True)
-class Contract:
-    inputs: dict[str, int]  # name -> rank
-    outputs: dict[str, int]
-    optional_outputs: dict[str, int]
-    needs_depth: bool
+def _kind(m: ModelManifest, path: str) -> DetectorKind | PoseKind:
+    kind = KINDS.get(m.kind)
+    if kind is None:
+        raise ManifestError(
+            f"unknown kind {m.kind!r}; known: {', '.join(KINDS)}", path=path, field="kind"
+        )
+    if m.role != kind.role:
+        raise ManifestError(f"kind {m.kind!r} is a {kind.role} kind", path=path, field="role")
+    return kind
 
 
-CONTRACTS: dict[str, Contract] = {
-    "yolov8": Contract({"images": 4}, {}, {}, needs_depth=False),
-    "end2end": Contract({"images": 4}, {"boxes": 3, "scores": 2, "labels": 2}, {}, False),
-    "keypoints2d": Contract({"image": 4}, {"keypoints": 4, "confidence": 3}, {}, False),
-    "vectorfield": Contract({"image": 4}, {"mask": 4, "vectors": 5}, {}, False),
-    "keypoints3d": Contract({"image": 4, "points": 3}, {"keypoints": 4}, {"confidence": 3}, True),
-    "densepose": Contract(
-        {"image": 4, "points": 3}, {"rotation": 4, "translation": 4, "confidence": 3}, {}, True
-    ),
-    "nocs": Contract({"image": 4}, {"nocs": 5, "mask": 4}, {}, True),
-}
-
-
-def check_contract(m: ModelManifest, *, path: str) -> None:
-    """Names and ranks of the kind's tensors, the role, and the sizes the kind implies."""
-    contract = CONTRACTS[m.kind]
-    want_role = "detector" if m.kind in ("yolov8", "end2end") else "pose"
-    if m.role != want_role:
-        raise ManifestError(f"kind {m.kind!r} is a {want_role} kind", path=path, field="role")
-    declared_in = {t.name: t for t in m.inputs}
+def _check_inputs(m: ModelManifest, contract: Contract, path: str) -> None:
+    declared = {t.name: t for t in m.inputs}
     for name, rank in contract.inputs.items():
-        spec = declared_in.get(name)
+        spec = declared.get(name)
         if spec is None:
             raise ManifestError(f"kind {m.kind} needs an input {name!r}", path=path, field="inputs")
         if len(spec.shape) != rank:
             raise ManifestError(
                 f"input {name!r} must have rank {rank}", path=path, field=f"inputs.{name}.shape"
             )
-    extra = set(declared_in) - set(contract.inputs)
+    extra = set(declared) - set(contract.inputs)
     if extra:
         raise ManifestError(
             f"kind {m.kind} takes no input(s) {', '.join(sorted(extra))}", path=path, field="inputs"
         )
-    declared_out = {t.name: t for t in m.outputs}
-    if m.kind == "yolov8":
-        if len(m.outputs) != 1 or len(m.outputs[0].shape) != 3:
-            raise ManifestError("yolov8 has one output [B, 4+C, A]", path=path, field="outputs")
-        c = m.outputs[0].shape[1]
-        if c != -1 and c != 4 + len(m.classes):
-            raise ManifestError(
-                f"output axis 1 is {c}, expected 4 + {len(m.classes)} classes",
-                path=path,
-                field="outputs[0].shape",
-            )
+
+
+def _check_outputs(m: ModelManifest, contract: Contract, path: str) -> None:
+    rank = contract.single_output_rank
+    if rank is not None and (len(m.outputs) != 1 or len(m.outputs[0].shape) != rank):
+        raise ManifestError(
+            f"kind {m.kind} has one output, of rank {rank}", path=path, field="outputs"
+        )
+    declared = {t.name: t for t in m.outputs}
     for name, rank in {**contract.outputs, **contract.optional_outputs}.items():
-        spec = declared_out.get(name)
+        spec = declared.get(name)
         if spec is None:
             if name in contract.outputs:
                 raise ManifestError(
@@ -78,24 +60,19 @@ def check_contract(m: ModelManifest, *, path: str) -> None:
                 path=path,
                 field=f"outputs.{name}.shape",
             )
-    image = declared_in.get("image") or declared_in.get("images")
+
+
+def _check_sizes(m: ModelManifest, contract: Contract, path: str) -> None:
+    image = m.input("image") or m.input("images")
     if image is not None:
         h, w = m.preprocess.input_size
-        if (
-            image.shape[1] not in (-1, 3)
-            or image.shape[2] not in (-1, h)
-            or image.shape[3]
-            not in (
-                -1,
-                w,
-            )
-        ):
+        if any(d not in (-1, want) for d, want in zip(image.shape[1:], (3, h, w), strict=True)):
             raise ManifestError(
                 f"image input must be [B,3,{h},{w}] to match preprocess.input_size",
                 path=path,
                 field="inputs.image.shape",
             )
-    if contract.inputs.get("points") and m.preprocess.num_points < 1:
+    if "points" in contract.inputs and m.preprocess.num_points < 1:
         raise ManifestError(
             f"kind {m.kind} takes depth points: set preprocess.num_points",
             path=path,
@@ -109,12 +86,18 @@ def check_contract(m: ModelManifest, *, path: str) -> None:
         )
 
 
+def check_contract(m: ModelManifest, *, path: str) -> None:
+    """The kind is known and matches the role; names and ranks of its tensors; the sizes it
+    implies; then the kind's own ``check_manifest``."""
+    kind = _kind(m, path)
+    _check_inputs(m, kind.contract, path)
+    _check_outputs(m, kind.contract, path)
+    if kind.check_manifest is not None:
+        kind.check_manifest(m, path)
+    _check_sizes(m, kind.contract, path)
+
+
 def keypoint_count(m: ModelManifest) -> int | None:
     """K declared by a keypoint kind's outputs, or None when dynamic / not a keypoint kind."""
-    if m.kind in ("keypoints2d", "keypoints3d"):
-        spec = m.output("keypoints")
-        return spec.shape[2] if spec and spec.shape[2] > 0 else None
-    if m.kind == "vectorfield":
-        spec = m.output("vectors")
-        return spec.shape[2] // 2 if spec and spec.shape[2] > 0 else None
-    return None
+    axis = KINDS[m.kind].keypoints
+    return axis.count(m) if axis is not None else None

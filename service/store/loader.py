@@ -58,16 +58,18 @@ def _pick_version(folder: Path, manifest: ModelManifest, manifest_path: Path) ->
     return versions[-1]
 
 
+def _check_name(name: str, expected: str, where: str, path: Path) -> None:
+    if name != expected:
+        raise ManifestError(
+            f"name {name!r} differs from {where} {expected!r}", path=str(path), field="name"
+        )
+
+
 def load_model(folder: Path, session_factory: SessionFactory) -> LoadedModel:
     manifest_path = folder / "manifest.json"
     manifest = read_manifest(manifest_path, ModelManifest)
-    if manifest.name != folder.name:
-        raise ManifestError(
-            f"name {manifest.name!r} differs from its folder {folder.name!r}",
-            path=str(manifest_path),
-            field="name",
-        )
     check_contract(manifest, path=str(manifest_path))
+    _check_name(manifest.name, folder.name, "its folder", manifest_path)
     version = _pick_version(folder, manifest, manifest_path)
     model_path = folder / str(version) / "model.onnx"
     if not model_path.is_file():
@@ -135,12 +137,7 @@ def load_store(
     pipelines: dict[str, PipelineManifest] = {}
     for path in sorted((root / "pipelines").glob("*.json")):
         p = read_manifest(path, PipelineManifest)
-        if p.name != path.stem:
-            raise ManifestError(
-                f"name {p.name!r} differs from the file name {path.stem!r}",
-                path=str(path),
-                field="name",
-            )
+        _check_name(p.name, path.stem, "the file name", path)
         _check_pipeline(p, path, models, object_sets)
         pipelines[p.name] = p
     if not pipelines:

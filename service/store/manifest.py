@@ -10,9 +10,6 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from service.errors import ManifestError
 
-DETECTOR_KINDS = ("yolov8", "end2end")
-POSE_KINDS = ("keypoints2d", "vectorfield", "keypoints3d", "densepose", "nocs")
-
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -72,7 +69,7 @@ class Postprocess(_Strict):
 class ModelManifest(_Strict):
     name: str
     role: Literal["detector", "pose"]
-    kind: str
+    kind: str  # a name of service.kinds.registry.KINDS, checked by service.store.contracts
     version: int | None = Field(default=None, ge=1)
     description: str = ""
     inputs: list[TensorSpec]
@@ -81,15 +78,6 @@ class ModelManifest(_Strict):
     classes: list[int] = Field(min_length=1)
     batching: Batching = Field(default_factory=Batching)
     postprocess: Postprocess = Field(default_factory=Postprocess)
-
-    @field_validator("kind")
-    @classmethod
-    def _known_kind(cls, kind: str) -> str:
-        if kind not in DETECTOR_KINDS + POSE_KINDS:
-            raise ValueError(
-                f"unknown kind {kind!r}; known: {', '.join(DETECTOR_KINDS + POSE_KINDS)}"
-            )
-        return kind
 
     def input(self, name: str) -> TensorSpec | None:
         return next((t for t in self.inputs if t.name == name), None)
@@ -119,6 +107,9 @@ class PipelineManifest(_Strict):
     detector: str
     pose_model: str
     object_set: str
+    # detections kept per object and image: an integer, or null for the object set's
+    # ``max_instances`` of each object (unlimited where it gives none)
+    max_instances_per_object: int | None = Field(default=None, ge=1)
     solver: SolverSettings = Field(default_factory=SolverSettings)
 
 
@@ -136,6 +127,8 @@ class ObjectEntry(_Strict):
     symmetries_discrete: list[list[float]] = Field(default_factory=list)
     symmetries_continuous: list[ContinuousSymmetry] = Field(default_factory=list)
     points: str | None = None
+    # at most this many instances in one image (LM-O: 1); the pipeline keeps the best-scored
+    max_instances: int | None = Field(default=None, ge=1)
 
     @field_validator("box_mm")
     @classmethod

@@ -23,6 +23,7 @@ class ObjectModel:
     symmetries_discrete: tuple[np.ndarray, ...]  # each (4, 4), translation in mm
     symmetries_continuous: tuple[dict[str, list[float]], ...]
     pts_obj_mm: np.ndarray | None = field(default=None, repr=False)  # (P, 3) float32
+    max_instances: int | None = None  # how many can be in one image (None: any number)
 
     @property
     def symmetric(self) -> bool:
@@ -101,5 +102,6 @@ def load_object_set(folder: Path) -> ObjectSet:
                 for s in entry.symmetries_continuous
             ),
             pts_obj_mm=pts,
+            max_instances=entry.max_instances,
         )
     return ObjectSet(name=manifest.name, objects=objects)

@@ -10,8 +10,8 @@ from typing import Any
 import httpx
 import pytest
 
+from service.testing.stores import Scenario
 from tests.api.test_errors import assert_problem, form
-from tests.support.stores import Scenario
 
 KEY = "sk-test-0123456789abcdef"
 OTHER = "sk-other-fedcba9876543210"

@@ -10,9 +10,9 @@ import httpx
 import numpy as np
 
 from service.api.app import create_app
+from service.testing.onnx_graphs import end2end_detector
+from service.testing.stores import DET_INPUT, Scenario, detection_box
 from tests.conftest import make_settings, running_client
-from tests.support.onnx_graphs import end2end_detector
-from tests.support.stores import DET_INPUT, Scenario, detection_box
 
 
 async def test_end2end_detector(scenario: Scenario, tmp_path: Path) -> None:

@@ -15,8 +15,8 @@ import pytest
 
 from service.api.app import create_app
 from service.store.loader import onnx_session_factory
+from service.testing.stores import Scenario
 from tests.conftest import make_settings, running_client
-from tests.support.stores import Scenario
 
 
 def form(
@@ -141,6 +141,17 @@ async def test_invalid_options(
 ) -> None:
     r = await client.post("/v1/pose", **form(scenario, **fields))
     assert_problem(r, 422, field)
+
+
+@pytest.mark.parametrize(
+    "fields,field",
+    [({"timeout_ms": "60001"}, "timeout_ms"), ({"max_detections": "51"}, "max_detections")],
+)
+async def test_options_over_the_limits_are_400(
+    client: httpx.AsyncClient, scenario: Scenario, fields: Mapping[str, str], field: str
+) -> None:
+    r = await client.post("/v1/pose", **form(scenario, **fields))
+    assert "over the limit" in assert_problem(r, 400, field)["detail"]
 
 
 async def test_json_validation_errors(client: httpx.AsyncClient, scenario: Scenario) -> None:

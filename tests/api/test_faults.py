@@ -16,10 +16,10 @@ import pytest
 from service.api.app import create_app
 from service.errors import ManifestError, StoreError
 from service.store.loader import onnx_session_factory
+from service.testing.server import free_port, read_log, start_server
+from service.testing.stores import Scenario
 from tests.api.test_errors import assert_problem, form
-from tests.api.test_live import free_port, read_log, start_server
 from tests.conftest import make_settings, running_client
-from tests.support.stores import Scenario
 
 POSE_2D = "pose-keypoints2d"
 

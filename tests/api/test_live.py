@@ -3,96 +3,20 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import signal
-import socket
-import subprocess
-import sys
-import tempfile
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
-from typing import IO
 
 import httpx
 import pytest
 
-from tests.support.onnx_graphs import yolov8_detector
-from tests.support.stores import DET_INPUT, Scenario, detection_box
+from service.testing.onnx_graphs import yolov8_detector
+from service.testing.server import free_port, read_log, start_server, stop, wait_ready
+from service.testing.stores import DET_INPUT, Scenario, detection_box
 
 pytestmark = pytest.mark.live
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def start_server(store: Path, port: int, **env: str) -> subprocess.Popen[bytes]:
-    """``sextant serve`` in a subprocess; its log goes to a file (an unread pipe fills up and
-    stalls the server), readable with ``read_log(proc)``."""
-    log = tempfile.TemporaryFile()  # noqa: SIM115 - lives as long as the process
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "service.cli",
-            "serve",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--store",
-            str(store),
-        ],
-        env={**os.environ, "SEXTANT_ONNX__INTRA_OP_THREADS": "1", **env},
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    _LOGS[proc.pid] = log
-    return proc
-
-
-_LOGS: dict[int, IO[bytes]] = {}
-
-
-def read_log(proc: subprocess.Popen[bytes]) -> bytes:
-    log = _LOGS[proc.pid]
-    log.seek(0)
-    return log.read()
-
-
-def wait_ready(url: str, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise AssertionError(f"server exited: {read_log(proc).decode()}")
-        try:
-            if httpx.get(url + "/readyz", timeout=1.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise AssertionError("server did not become ready")
-
-
-@contextmanager
-def serving(store: Path, **env: str) -> Iterator[str]:
-    """``sextant serve`` on a free port, ready; yields its URL and stops it afterwards."""
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    proc = start_server(store, port, **env)
-    try:
-        wait_ready(url, proc)
-        yield url
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-        proc.wait(20)
 
 
 def wait_in_flight(url: str, at_least: int, timeout_s: float = 20.0) -> None:
@@ -107,8 +31,6 @@ def wait_in_flight(url: str, at_least: int, timeout_s: float = 20.0) -> None:
 
 
 def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: Path) -> None:
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
     # a slow detector (same answers) keeps the requests in flight when SIGTERM comes
     store = tmp_path / "store"
     shutil.copytree(scenario.store, store)
@@ -118,12 +40,13 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
     )
     proc = start_server(
         store,
-        port,
+        free_port(),
         SEXTANT_SHUTDOWN_GRACE_S="10",
         SEXTANT_BATCHING__WARMUP="false",
     )
+    url = proc.url
     try:
-        wait_ready(url, proc)
+        wait_ready(proc)
         files = {"rgb": ("a.png", scenario.rgb_png, "image/png")}
         data = {"camera": json.dumps(scenario.camera)}
         r = httpx.post(url + "/v1/pose", files=files, data=data, timeout=10)
@@ -146,9 +69,7 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
         assert len(results) == 4 and all(code == 200 for code in results), results
         assert b"stopped" in read_log(proc)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        stop(proc)
 
 
 def test_bad_store_exits_non_zero(tmp_path: Path) -> None:

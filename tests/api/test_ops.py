@@ -12,8 +12,8 @@ import yaml
 
 from service.api.app import create_app, openapi_spec
 from service.store.loader import onnx_session_factory
+from service.testing.stores import Scenario
 from tests.conftest import make_settings
-from tests.support.stores import Scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,6 +40,7 @@ async def test_models_lists_pipelines_models_and_objects(client: httpx.AsyncClie
             "name": "widget",
             "diameter_mm": p["objects"][0]["diameter_mm"],
             "symmetric": False,
+            "max_instances": None,
         }
     ]
 

@@ -10,7 +10,7 @@ import httpx
 import numpy as np
 import pytest
 
-from tests.support.stores import KINDS, Scenario, object_depth_png
+from service.testing.stores import KINDS, Scenario, object_depth_png
 
 ROT_TOL_DEG = 0.5
 T_TOL_MM = 1.0
@@ -55,6 +55,7 @@ async def test_each_kind_returns_the_encoded_pose(
     assert set(body["timings_ms"]) == {
         "fetch",
         "decode",
+        "preprocess",
         "queue_wait",
         "detect",
         "pose",
@@ -62,6 +63,7 @@ async def test_each_kind_returns_the_encoded_pose(
         "refine",
         "total",
     }
+    assert body["timings_ms"]["preprocess"] > 0.0  # letterbox and crops, apart from decode
     assert body["batch"]["detector"] >= 1 and all(b >= 1 for b in body["batch"]["pose"])
 
 

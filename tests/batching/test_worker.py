@@ -5,7 +5,9 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from dataclasses import dataclass
 
 import pytest
 
@@ -25,8 +27,28 @@ def doubling(calls: list[list[int]]):
     return run
 
 
-def gated() -> tuple[threading.Event, list[list[int]], Callable[[list[int]], list[int]]]:
-    """A model that records each batch, then blocks until the gate opens (at most 5 s)."""
+@asynccontextmanager
+async def started(worker: BatchWorker) -> AsyncIterator[BatchWorker]:
+    """The worker, started; stopped when the block ends."""
+    await worker.start()
+    try:
+        yield worker
+    finally:
+        await worker.stop()
+
+
+@dataclass
+class Busy:
+    worker: BatchWorker
+    gate: threading.Event  # set: the model returns
+    ran: list[list[int]]  # the batches the model was called with
+    first: asyncio.Future  # item 0, which the model holds until the gate opens
+
+
+@asynccontextmanager
+async def busy_worker(queue_size: int) -> AsyncIterator[Busy]:
+    """A worker of one-item batches whose model records each batch, then blocks until the gate
+    opens (at most 5 s), already busy with item 0; the gate opens and the worker stops after."""
     gate = threading.Event()
     ran: list[list[int]] = []
 
@@ -35,23 +57,22 @@ def gated() -> tuple[threading.Event, list[list[int]], Callable[[list[int]], lis
         gate.wait(5)
         return batch
 
-    return gate, ran, blocked
-
-
-async def started(worker: BatchWorker) -> BatchWorker:
-    await worker.start()
-    return worker
+    worker = BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=queue_size)
+    async with started(worker) as w:
+        try:
+            first = asyncio.ensure_future(w.submit(0, deadline=far()))
+            await asyncio.sleep(0.05)  # the worker took item 0 and is blocked on it
+            yield Busy(w, gate, ran, first)
+        finally:
+            gate.set()
 
 
 async def test_concurrent_items_share_one_call_up_to_max_batch_size() -> None:
     calls: list[list[int]] = []
-    w = await started(
+    async with started(
         BatchWorker("m", doubling(calls), max_batch_size=4, max_delay_ms=50, queue_size=64)
-    )
-    try:
+    ) as w:
         results = await asyncio.gather(*(w.submit(i, deadline=far()) for i in range(10)))
-    finally:
-        await w.stop()
     assert [r for r, _ in results] == [2 * i for i in range(10)]
     assert all(len(c) <= 4 for c in calls)
     assert sum(len(c) for c in calls) == 10
@@ -61,30 +82,24 @@ async def test_concurrent_items_share_one_call_up_to_max_batch_size() -> None:
 
 async def test_a_lone_item_waits_at_most_max_delay() -> None:
     calls: list[list[int]] = []
-    w = await started(
+    async with started(
         BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=5, queue_size=8)
-    )
-    try:
+    ) as w:
         (r, timing) = await w.submit(3, deadline=far())
-    finally:
-        await w.stop()
     assert r == 6 and timing.batch_size == 1 and calls == [[3]]
 
 
 async def test_a_bad_item_fails_alone() -> None:
     calls: list[list[int]] = []
-    w = await started(
+    async with started(
         BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=20, queue_size=8)
-    )
-    try:
+    ) as w:
         results = await asyncio.gather(
             w.submit(1, deadline=far()),
             w.submit(-1, deadline=far()),
             w.submit(2, deadline=far()),
             return_exceptions=True,
         )
-    finally:
-        await w.stop()
     assert results[0][0] == 2 and results[2][0] == 4
     assert isinstance(results[1], ValueError)
     assert len(calls) == 1
@@ -99,77 +114,53 @@ async def test_a_raising_model_fails_its_batch_and_the_worker_goes_on() -> None:
             raise RuntimeError("boom")
         return batch
 
-    w = await started(BatchWorker("m", flaky, max_batch_size=2, max_delay_ms=1, queue_size=8))
-    try:
+    async with started(
+        BatchWorker("m", flaky, max_batch_size=2, max_delay_ms=1, queue_size=8)
+    ) as w:
         with pytest.raises(InferenceError, match="boom"):
             await w.submit(1, deadline=far())
         assert (await w.submit(5, deadline=far()))[0] == 5
-    finally:
-        await w.stop()
 
 
 async def test_wrong_result_count_is_an_inference_error() -> None:
-    w = await started(
+    async with started(
         BatchWorker("m", lambda b: [], max_batch_size=2, max_delay_ms=1, queue_size=8)
-    )
-    try:
+    ) as w:
         with pytest.raises(InferenceError, match="returned 0 results"):
             await w.submit(1, deadline=far())
-    finally:
-        await w.stop()
 
 
 async def test_full_queue_is_overloaded_with_retry_after() -> None:
-    gate, _, blocked = gated()
-    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=2))
-    try:
-        first = asyncio.ensure_future(w.submit(0, deadline=far()))
-        await asyncio.sleep(0.05)  # the worker took item 0 and is blocked on it
+    async with busy_worker(queue_size=2) as busy:
+        w = busy.worker
         queued = [asyncio.ensure_future(w.submit(i, deadline=far())) for i in (1, 2)]
         await asyncio.sleep(0.01)
         with pytest.raises(Overloaded) as info:
             await w.submit(3, deadline=far())
         assert info.value.retry_after_s >= 1
-        gate.set()
-        assert [r for r, _ in await asyncio.gather(first, *queued)] == [0, 1, 2]
-    finally:
-        gate.set()
-        await w.stop()
+        busy.gate.set()
+        assert [r for r, _ in await asyncio.gather(busy.first, *queued)] == [0, 1, 2]
 
 
 async def test_expired_items_are_dropped_before_they_run() -> None:
-    gate, ran, blocked = gated()
-    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
-    try:
-        first = asyncio.ensure_future(w.submit(0, deadline=far()))
-        await asyncio.sleep(0.05)
+    async with busy_worker(queue_size=8) as busy:
         with pytest.raises(DeadlineExceeded):
-            await w.submit(1, deadline=time.monotonic() + 0.05)
-        gate.set()
-        await first
+            await busy.worker.submit(1, deadline=time.monotonic() + 0.05)
+        busy.gate.set()
+        await busy.first
         await asyncio.sleep(0.05)
-    finally:
-        gate.set()
-        await w.stop()
-    assert ran == [[0]]  # item 1 never reached the model
+    assert busy.ran == [[0]]  # item 1 never reached the model
 
 
 async def test_cancelled_callers_have_their_items_dropped() -> None:
-    gate, ran, blocked = gated()
-    w = await started(BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8))
-    try:
-        first = asyncio.ensure_future(w.submit(0, deadline=far()))
-        await asyncio.sleep(0.05)
-        gone = asyncio.ensure_future(w.submit(1, deadline=far()))
+    async with busy_worker(queue_size=8) as busy:
+        gone = asyncio.ensure_future(busy.worker.submit(1, deadline=far()))
         await asyncio.sleep(0.01)
         gone.cancel()  # the client disconnected
-        gate.set()
-        await first
+        busy.gate.set()
+        await busy.first
         await asyncio.sleep(0.05)
-    finally:
-        gate.set()
-        await w.stop()
-    assert ran == [[0]]
+    assert busy.ran == [[0]]
 
 
 async def test_a_hung_model_times_out_and_the_worker_recovers() -> None:
@@ -180,26 +171,23 @@ async def test_a_hung_model_times_out_and_the_worker_recovers() -> None:
             release.wait(5)
         return batch
 
-    w = await started(
-        BatchWorker(
-            "m", maybe_hang, max_batch_size=1, max_delay_ms=0, queue_size=8, call_timeout_s=0.2
-        )
+    worker = BatchWorker(
+        "m", maybe_hang, max_batch_size=1, max_delay_ms=0, queue_size=8, call_timeout_s=0.2
     )
-    try:
-        with pytest.raises(DeadlineExceeded, match="did not answer"):
-            await w.submit(99, deadline=far())
-        assert (await w.submit(7, deadline=far()))[0] == 7
-    finally:
-        release.set()
-        await w.stop()
+    async with started(worker) as w:
+        try:
+            with pytest.raises(DeadlineExceeded, match="did not answer"):
+                await w.submit(99, deadline=far())
+            assert (await w.submit(7, deadline=far()))[0] == 7
+        finally:
+            release.set()  # the replaced call's thread ends before the worker stops
 
 
 async def test_a_batch_waits_for_announced_items_only() -> None:
     calls: list[list[int]] = []
-    w = await started(
+    async with started(
         BatchWorker("m", doubling(calls), max_batch_size=8, max_delay_ms=2000, queue_size=8)
-    )
-    try:
+    ) as w:
         # nobody announced: the lone item goes at once instead of waiting 2 s for company
         await w.submit(1, deadline=far())
         assert calls == [[1]]
@@ -217,8 +205,6 @@ async def test_a_batch_waits_for_announced_items_only() -> None:
             assert not pending.done()  # still waiting for the other announced item
         await pending
         assert calls[2] == [4]
-    finally:
-        await w.stop()
 
 
 async def test_a_stopped_worker_can_start_again() -> None:

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from tests.api.test_live import serving
-from tests.support.stores import Scenario
+from service.testing.server import serving
+from service.testing.stores import Scenario
 
 
 @pytest.fixture

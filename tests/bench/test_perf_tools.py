@@ -6,8 +6,8 @@ import httpx
 import pytest
 
 from benchmarks.naive_app import create_naive_app
-from benchmarks.perf_report import evaluate_targets
-from tests.support.stores import Scenario
+from benchmarks.perf_markdown import evaluate_targets
+from service.testing.stores import Scenario
 
 
 def _step(c: int, rps: float, p50: float, p99: float) -> dict:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from service.geometry.metrics import add_or_adds
-from service.pipeline.inprocess import InProcessPipeline
+from service.inprocess import InProcessPipeline
 from service.store.loader import load_store, onnx_session_factory
 
 ROOT = Path(__file__).resolve().parents[2]

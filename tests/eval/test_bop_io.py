@@ -22,8 +22,6 @@ from service.eval.bop_io import (
 from service.eval.ply import load_ply
 from tests.eval.synthetic_bop import GTS, K, box_mesh, write_dataset, write_ply_binary
 
-LMO_EVAL = Path(__file__).resolve().parents[3] / "shared/data/lmo/models_eval"
-
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -66,13 +64,15 @@ def test_split_folder_itself_and_models_fallback(dataset: Path, tmp_path: Path) 
 def test_targets_from_gt_and_from_file(dataset: Path, tmp_path: Path) -> None:
     ds = open_dataset(dataset)
     tg = targets_from_gt(ds)
+    # the obj 1 instance of image 1 that is 5% visible is no target (visib_fract < 0.1)
     assert tg == [
         Target(1, 0, 1, 1),
         Target(1, 0, 2, 1),
-        Target(1, 1, 1, 2),
+        Target(1, 1, 1, 1),
         Target(1, 1, 2, 1),
         Target(2, 3, 1, 1),
     ]
+    assert targets_from_gt(ds, visib_min=0.0)[2] == Target(1, 1, 1, 2)
     p = tmp_path / "test_targets_bop19.json"
     p.write_text(json.dumps([{"scene_id": 1, "im_id": 1, "obj_id": 1, "inst_count": 2}]))
     assert load_targets(p) == [Target(1, 1, 1, 2)]
@@ -175,15 +175,30 @@ def test_ply_errors(tmp_path: Path) -> None:
         load_ply(tmp_path / "missing.ply")
 
 
-@pytest.mark.skipif(not LMO_EVAL.exists(), reason="shared LM-O data not present")
-def test_lmo_models_eval_binary_ply() -> None:
-    info = json.loads((LMO_EVAL / "models_info.json").read_text())
-    mesh = load_ply(LMO_EVAL / "obj_000010.ply")
-    assert mesh.faces.shape[1] == 3 and len(mesh.vertices_mm) > 1000
+def test_lmo_models_eval_binary_ply(lmo_dir: Path) -> None:
+    models_eval = lmo_dir / "models_eval"
+    info = json.loads((models_eval / "models_info.json").read_text())
+    mesh = load_ply(models_eval / "obj_000010.ply")
+    assert mesh.faces.shape[1] == 3 and len(mesh.vertices_mm) > 100
+    assert mesh.faces.max() < len(mesh.vertices_mm) and mesh.normals is None
     extent = mesh.vertices_mm.max(axis=0) - mesh.vertices_mm.min(axis=0)
     np.testing.assert_allclose(
         extent, [info["10"][k] for k in ("size_x", "size_y", "size_z")], rtol=0.02
     )
+
+
+def test_lmo_models_ascii_ply_with_normals_and_colours(lmo_dir: Path) -> None:
+    info = json.loads((lmo_dir / "models" / "models_info.json").read_text())
+    mesh = load_ply(lmo_dir / "models" / "obj_000001.ply")
+    assert mesh.normals is not None and mesh.normals.shape == mesh.vertices_mm.shape
+    np.testing.assert_allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-3)
+    assert mesh.colors is not None and mesh.colors.dtype == np.uint8
+    # the ape is brownish red: red dominates
+    assert mesh.colors[:, 0].mean() > mesh.colors[:, 2].mean()
+    lo = np.array([info["1"][k] for k in ("min_x", "min_y", "min_z")])
+    size = np.array([info["1"][k] for k in ("size_x", "size_y", "size_z")])
+    np.testing.assert_allclose(mesh.vertices_mm.min(axis=0), lo, atol=1e-3)
+    np.testing.assert_allclose(mesh.vertices_mm.max(axis=0) - lo, size, atol=1e-3)
 
 
 def test_ply_ascii_face_with_texture_coordinates(tmp_path: Path) -> None:

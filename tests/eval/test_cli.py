@@ -3,18 +3,27 @@
 from __future__ import annotations
 
 import argparse
+import io
 import json
-import sys
+from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
 import pytest
 
-from service.errors import GeometryError
+from service.client import Timings
+from service.errors import (
+    GeometryError,
+    InferenceError,
+    InputError,
+    UnknownPipeline,
+    ValidationFailed,
+)
 from service.eval.bop_io import read_results_csv, write_results_csv
 from service.eval.cli import add_eval_parser
-from service.eval.estimators import EstimatorUnavailable, http_estimator, inprocess_estimator
+from service.eval.estimators import EstimatorUnavailable, http_estimator
 from tests.eval.synthetic_bop import GTS, perfect_rows, write_dataset
 
 
@@ -88,26 +97,47 @@ def test_usage_and_data_errors(
     assert "dataset folder not found" in capsys.readouterr().err
 
 
+def _pose_body(poses: list[dict[str, Any]], **timings_ms: float) -> dict[str, Any]:
+    """A /v1/pose response as the service sends it."""
+    return {
+        "request_id": "r1",
+        "pipeline": {"name": "lmo", "version": "1", "detector": "d", "pose_model": "p",
+                     "kind": "keypoints2d"},
+        "image": {"width": 4, "height": 3},
+        "poses": poses,
+        "timings_ms": timings_ms,
+        "batch": {"detector": 1, "pose": [1] * len(poses)},
+    }  # fmt: skip
+
+
+def _pose(obj_id: int, confidence: float, R: np.ndarray, t_m: np.ndarray) -> dict[str, Any]:
+    return {
+        "object_id": obj_id,
+        "object_name": f"obj_{obj_id:06d}",
+        "confidence": confidence,
+        "detection_score": confidence,
+        "bbox_xyxy": [0.0, 0.0, 2.0, 2.0],
+        "rotation": R.tolist(),
+        "translation_m": t_m.tolist(),
+        "quaternion_xyzw": [0.0, 0.0, 0.0, 1.0],
+        "cuboid_px": [[1.0, 1.0]] * 9,
+        "solver": {"method": "pnp", "inliers": 9, "refined": False},
+    }
+
+
 def _pose_server(seen: list[httpx.Request]) -> httpx.MockTransport:
     def handler(request: httpx.Request) -> httpx.Response:
         seen.append(request)
         g = GTS[0]
-        return httpx.Response(
-            200,
-            json={
-                "poses": [
-                    {
-                        "object_id": g.obj_id,
-                        "confidence": 0.75,
-                        "rotation": g.R.tolist(),
-                        "translation_m": (g.t / 1000.0).tolist(),
-                    }
-                ],
-                "timings_ms": {"detect": 1.5, "total": 4.0},
-            },
-        )
+        body = _pose_body([_pose(g.obj_id, 0.75, g.R, g.t / 1000.0)], detect=1.5, total=4.0)
+        return httpx.Response(200, json=body)
 
     return httpx.MockTransport(handler)
+
+
+def _timings(**ms: float) -> dict[str, float]:
+    """Every stage of the client's ``Timings``, 0 unless given."""
+    return {f.name: ms.get(f.name, 0.0) for f in fields(Timings)}
 
 
 def test_http_estimator_posts_multipart_and_converts_to_mm() -> None:
@@ -115,29 +145,56 @@ def test_http_estimator_posts_multipart_and_converts_to_mm() -> None:
     est = http_estimator(
         "http://sextant.test/", pipeline="lmo", api_key="k", transport=_pose_server(seen)
     )
+    depth_png = b"\x89PNG\r\n\x1a\ndd"
     out = est(
         b"\x89PNG\r\n\x1a\nxx",
-        b"depth",
+        depth_png,
         {"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5, "depth_scale": 1.0},
     )
     (e,) = out
     np.testing.assert_allclose(e.t_cam_from_obj_mm, GTS[0].t)
-    assert e.score == 0.75 and e.timings_ms == {"detect": 1.5, "total": 4.0}
+    assert e.score == 0.75 and e.timings_ms == _timings(detect=1.5, total=4.0)
     req = seen[0]
-    assert req.url.path == "/v1/pose" and req.headers["X-API-Key"] == "k"
+    assert req.url.path == "/v1/pose" and req.headers["Authorization"] == "Bearer k"
     body = req.content.decode("latin-1")
     assert 'name="rgb"; filename="image.png"' in body and "image/png" in body
-    assert 'name="depth"' in body and 'name="pipeline"' in body and '"fx": 1.0' in body
+    assert 'name="depth"; filename="depth.png"' in body
+    assert 'name="pipeline"' in body and '"fx": 1.0' in body
 
 
-def test_http_estimator_maps_errors() -> None:
+def test_http_estimator_sends_npy_depth_as_npy() -> None:
+    seen: list[httpx.Request] = []
+    est = http_estimator("http://sextant.test", transport=_pose_server(seen))
+    buf = io.BytesIO()
+    np.save(buf, np.full((3, 4), 0.6, np.float32))
+    est(b"\x89PNG\r\n\x1a\nxx", buf.getvalue(), {"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5})
+    body = seen[0].content.decode("latin-1")
+    head = 'name="depth"; filename="depth.npy"\r\nContent-Type: application/octet-stream\r\n'
+    assert head + "\r\n\x93NUMPY" in body
+
+
+@pytest.mark.parametrize(
+    "status,problem_type,error",
+    [
+        (422, "/problems/pose-not-solved", GeometryError),
+        (422, "/problems/validation", ValidationFailed),
+        (404, "/problems/unknown-pipeline", UnknownPipeline),
+        (401, "/problems/unauthorized", InputError),
+        (500, "/problems/inference-failed", InferenceError),
+    ],
+)
+def test_http_estimator_maps_errors(status: int, problem_type: str, error: type) -> None:
     def handler(request: httpx.Request) -> httpx.Response:
-        return httpx.Response(422, json={"title": "Solver failed", "detail": "too few inliers"})
+        body = {"type": problem_type, "title": "t", "status": status, "detail": "too few inliers"}
+        return httpx.Response(status, json=body)
 
     est = http_estimator("http://sextant.test", transport=httpx.MockTransport(handler))
-    with pytest.raises(GeometryError, match="too few inliers"):
+    with pytest.raises(error, match="too few inliers") as info:
         est(b"\xff\xd8x", None, {"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5})
+    assert type(info.value) is error  # not a geometry error for a validation failure
 
+
+def test_http_estimator_stops_when_the_service_is_down() -> None:
     def down(request: httpx.Request) -> httpx.Response:
         raise httpx.ConnectError("refused")
 
@@ -145,16 +202,23 @@ def test_http_estimator_maps_errors() -> None:
     with pytest.raises(EstimatorUnavailable):
         est(b"x", None, {})
 
+    def junk(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(200, json={"poses": []})
+
+    est = http_estimator("http://sextant.test", transport=httpx.MockTransport(junk))
+    with pytest.raises(InferenceError, match="unexpected response"):
+        est(b"x", None, {})
+
 
 def test_cli_url_run_end_to_end(
     dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     seen: list[httpx.Request] = []
-    import service.eval.estimators as estimators
+    import service.eval.cli as eval_cli
 
-    real = estimators.http_estimator
+    real = eval_cli.http_estimator
     monkeypatch.setattr(
-        estimators,
+        eval_cli,
         "http_estimator",
         lambda url, **kw: real(url, **{**kw, "transport": _pose_server(seen)}),
     )
@@ -176,14 +240,16 @@ def test_cli_url_run_end_to_end(
     assert len(seen) == 3
     assert len(read_results_csv(out / "results.csv")) == 3
     scores = json.loads((out / "scores.json").read_text())
-    assert scores["speed"]["stage_median_ms"] == {"detect": 1.5, "total": 4.0}
+    assert scores["speed"]["stage_median_ms"] == _timings(detect=1.5, total=4.0)
     assert scores["per_object"]["1"]["n_targets"] == 3
 
 
-def test_inprocess_estimator_reports_missing_module(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "service.pipeline.inprocess", None)  # import fails
-    with pytest.raises(EstimatorUnavailable, match="--url"):
-        inprocess_estimator("model_store", "lmo")
+def test_inprocess_run_on_a_missing_store_is_a_usage_error(
+    dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--dataset", str(dataset), "--pipeline", "lmo", "--store", str(tmp_path / "nope")]
+    assert run_cli([*argv, "--out", str(tmp_path / "out")]) == 2
+    assert "sextant eval:" in capsys.readouterr().err
 
 
 def test_http_estimator_retries_overload() -> None:
@@ -193,7 +259,7 @@ def test_http_estimator_retries_overload() -> None:
         calls.append(1)
         if len(calls) < 3:
             return httpx.Response(503, headers={"Retry-After": "0"}, json={"detail": "busy"})
-        return httpx.Response(200, json={"poses": [], "timings_ms": {}})
+        return httpx.Response(200, json=_pose_body([]))
 
     est = http_estimator("http://sextant.test", transport=httpx.MockTransport(handler))
     assert est(b"x", None, {}) == []

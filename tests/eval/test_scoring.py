@@ -65,22 +65,22 @@ def test_known_bad_results_score_hand_computed_recall(dataset: Path) -> None:
     a = _gt(1, 0, 1)  # shifted in x by s1
     b = _gt(1, 0, 2)  # symmetric object, estimate flipped about z: exact under its symmetry
     c = _gt(1, 1, 1, 0)  # valid instance, estimate shifted in z by s2
-    c_low = _gt(1, 1, 1, 1)  # 0.05-visible instance, a confident exact estimate of it
+    c_low = _gt(1, 1, 1, 1)  # 0.05-visible instance: no target of its own (inst_count 1)
     d = _gt(2, 3, 1)  # rotated by 10 degrees about the camera z axis through its centre
     s1, s2, theta = 0.22 * DIAMETER, 0.07 * DIAMETER, 10.0
     rows = [
         ResultRow(1, 0, 1, 0.9, a.R, a.t + [s1, 0, 0]),
         ResultRow(1, 0, 1, 0.1, a.R, a.t),  # beyond inst_count = 1: ignored
         ResultRow(1, 0, 2, 0.8, b.R @ flip, b.t),
-        ResultRow(1, 1, 1, 0.9, c_low.R, c_low.t),
         ResultRow(1, 1, 1, 0.5, c.R, c.t + [0, 0, s2]),
+        ResultRow(1, 1, 1, 0.4, c_low.R, c_low.t),  # beyond inst_count = 1: ignored
         # (1, 1, 2) gets no estimate at all.
         ResultRow(2, 3, 1, 0.7, rot("z", theta) @ d.R, d.t),
         ResultRow(2, 3, 2, 0.7, d.R, d.t),  # object 2 is not in that image: ignored
     ]
     s = _score(dataset, rows)
     assert s["counts"]["targets"] == 5
-    assert s["counts"]["estimates"] == 5
+    assert s["counts"]["estimates"] == 4
 
     # MSSD by hand: a pure shift moves every point by its length; the rotation about the axis
     # through the centre moves a point at distance r from that axis by 2 r sin(theta / 2).
@@ -129,7 +129,7 @@ def test_known_bad_results_score_hand_computed_recall(dataset: Path) -> None:
     assert obj2["5deg5cm"] == 0.0
     assert obj2["AR_MSSD"] == pytest.approx(0.5)
 
-    # Detection: the estimate of the 0.05-visible instance is neither a TP nor an FP.
+    # Detection: the estimate beyond inst_count is neither a TP nor an FP.
     assert s["detection"]["false_positives"] == 0
     assert s["detection"]["true_positives"] == 4
     assert s["detection"]["recall"] == pytest.approx(4 / 5)
@@ -156,14 +156,36 @@ def test_targets_file_limits_what_is_scored(dataset: Path) -> None:
 
 def test_two_instances_best_score_first(dataset: Path) -> None:
     c = _gt(1, 1, 1, 0)
-    # Two estimates of the one valid instance: only one can match; both are kept (inst_count 2).
+    # Two estimates of one instance: only one can match; both are kept (inst_count 2), and the
+    # second gt (listed by the target although 0.05 visible) stays unfound.
     rows = [ResultRow(1, 1, 1, 0.9, c.R, c.t), ResultRow(1, 1, 1, 0.8, c.R, c.t + [1, 0, 0])]
     s = _score(dataset, rows, [Target(1, 1, 1, 2)])
-    assert s["counts"]["targets"] == 1
-    assert s["bop19"]["AR_MSSD"] == pytest.approx(1.0)
+    assert s["counts"]["targets"] == 2
+    assert s["bop19"]["AR_MSSD"] == pytest.approx(0.5)
     assert s["detection"]["true_positives"] == 1
     assert s["detection"]["false_positives"] == 1
     assert s["per_object"]["1"]["det_precision"] == pytest.approx(0.5)
+
+
+def test_a_listed_target_counts_whatever_its_visibility(dataset: Path) -> None:
+    """bop_toolkit's BOP 2019 rule (visib_gt_min = -1): a target's inst_count most visible gts
+    are valid, so a gt under 10% visible that the targets file asks for is required and can
+    be matched (LM-O: 1,445 targets, not the 1,432 gts with visib_fract >= 0.1)."""
+    c, c_low = _gt(1, 1, 1, 0), _gt(1, 1, 1, 1)
+    assert c_low.visib < 0.1 <= c.visib
+    both = [ResultRow(1, 1, 1, 0.9, c.R, c.t), ResultRow(1, 1, 1, 0.8, c_low.R, c_low.t)]
+    s = _score(dataset, both, [Target(1, 1, 1, 2)])
+    assert s["counts"]["targets"] == 2
+    assert s["bop19"]["AR_MSSD"] == pytest.approx(1.0)
+    assert s["per_object"]["1"]["ADD(-S)_0.1d"] == pytest.approx(1.0)
+    assert s["detection"]["true_positives"] == 2
+    # with inst_count 1 only the most visible gt is valid, and only the top estimate is kept
+    low_first = [ResultRow(1, 1, 1, 0.9, c_low.R, c_low.t), ResultRow(1, 1, 1, 0.8, c.R, c.t)]
+    s = _score(dataset, low_first, [Target(1, 1, 1, 1)])
+    assert s["counts"]["targets"] == 1
+    assert s["counts"]["estimates"] == 1
+    assert s["bop19"]["AR_MSSD"] == 0.0
+    assert s["detection"]["true_positives"] == 0
 
 
 def test_without_depth_vsd_is_unavailable(dataset: Path, tmp_path: Path) -> None:

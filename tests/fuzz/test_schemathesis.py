@@ -25,8 +25,8 @@ from schemathesis.specs.openapi.checks import (
 )
 
 from service.api.app import create_app
+from service.testing.stores import Scenario
 from tests.conftest import make_settings
-from tests.support.stores import Scenario
 
 SPEC = Path(__file__).resolve().parents[2] / "openapi.yaml"
 MAX_EXAMPLES = 100

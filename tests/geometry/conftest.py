@@ -46,6 +46,15 @@ GLUE_SYM = [
 ]
 
 K_LMO = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
+# the 3D bounding box of LM-O obj 1 (ape), mm, rounded from models_info.json
+APE_BOX_MM = {
+    "min_x": -37.93,
+    "min_y": -38.80,
+    "min_z": -45.88,
+    "size_x": 75.87,
+    "size_y": 77.60,
+    "size_z": 91.77,
+}
 
 
 def random_pose(

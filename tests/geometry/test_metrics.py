@@ -22,6 +22,15 @@ def box_pts(a: float = 40.0, b: float = 20.0, c: float = 10.0) -> np.ndarray:
     return np.array([[x, y, z] for x in (-a, a) for y in (-b, b) for z in (-c, c)], dtype=float)
 
 
+def flipped_box() -> tuple[np.ndarray, list, np.ndarray, np.ndarray, np.ndarray]:
+    """``box_pts()``, its 180-degree symmetry about z, a ground-truth pose 600 mm in front of the
+    camera, and the flip about z: ``pts, syms, R_gt, t_gt, flip``."""
+    syms = symmetry_transformations(
+        {"symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}
+    )
+    return box_pts(), syms, np.eye(3), np.array([0.0, 0.0, 600.0]), np.diag([-1.0, -1.0, 1.0])
+
+
 def random_pose(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     R = Rotation.random(random_state=rng).as_matrix()
     t = np.array([rng.uniform(-50, 50), rng.uniform(-50, 50), rng.uniform(400, 900)])
@@ -53,9 +62,7 @@ def test_add_s_matches_brute_force() -> None:
 
 
 def test_add_s_zero_for_symmetric_flip_but_add_is_not() -> None:
-    pts = box_pts()
-    R_gt, t_gt = np.eye(3), np.array([0.0, 0.0, 600.0])
-    flip = np.diag([-1.0, -1.0, 1.0])
+    pts, _, R_gt, t_gt, flip = flipped_box()
     assert m.add_s(R_gt @ flip, t_gt, R_gt, t_gt, pts) == pytest.approx(0.0, abs=1e-9)
     assert m.add(R_gt @ flip, t_gt, R_gt, t_gt, pts) > 40.0
     assert m.add_or_adds(R_gt @ flip, t_gt, R_gt, t_gt, pts, symmetric=True) < 1e-9
@@ -69,12 +76,7 @@ def test_add_s_rejects_foreign_tree() -> None:
 
 
 def test_mssd_hand_computed_box_with_180_symmetry() -> None:
-    pts = box_pts()
-    syms = symmetry_transformations(
-        {"symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}
-    )
-    R_gt, t_gt = np.eye(3), np.array([0.0, 0.0, 600.0])
-    flip = np.diag([-1.0, -1.0, 1.0])
+    pts, syms, R_gt, t_gt, flip = flipped_box()
     # The flipped pose shifted by 3 mm: only the shift remains once the symmetry is used.
     assert m.mssd(R_gt @ flip, t_gt + [3, 0, 0], R_gt, t_gt, pts, syms) == pytest.approx(3.0)
     # Without the symmetry the farthest corner moved by 2 * sqrt(40^2 + 20^2) (+ the shift).
@@ -89,12 +91,7 @@ def test_mssd_hand_computed_box_with_180_symmetry() -> None:
 
 
 def test_mspd_hand_computed_translation_in_x() -> None:
-    pts = box_pts()
-    syms = symmetry_transformations(
-        {"symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]}
-    )
-    R_gt, t_gt = np.eye(3), np.array([0.0, 0.0, 600.0])
-    flip = np.diag([-1.0, -1.0, 1.0])
+    pts, syms, R_gt, t_gt, flip = flipped_box()
     # A shift of 2 mm in x moves a point at depth z by fx * 2 / z px; nearest corners z = 590.
     e = m.mspd(R_gt @ flip, t_gt + [2, 0, 0], R_gt, t_gt, pts, K, syms)
     assert e == pytest.approx(600.0 * 2.0 / 590.0)

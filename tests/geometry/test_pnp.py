@@ -9,17 +9,9 @@ from hypothesis import strategies as st
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
 from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
-from tests.geometry.conftest import K_LMO, project, random_pose
+from tests.geometry.conftest import APE_BOX_MM, K_LMO, project, random_pose
 
-BOX = {
-    "min_x": -37.93,
-    "min_y": -38.80,
-    "min_z": -45.88,
-    "size_x": 75.87,
-    "size_y": 77.60,
-    "size_z": 91.77,
-}
-KP = box_keypoints_mm(BOX)
+KP = box_keypoints_mm(APE_BOX_MM)
 
 
 def test_noise_free_box_keypoints_recovered_to_1e6() -> None:

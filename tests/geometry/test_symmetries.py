@@ -18,8 +18,6 @@ from service.geometry.symmetries import (
 )
 from tests.geometry.conftest import EGGBOX_SYM, GLUE_SYM
 
-LMO_INFO = Path(__file__).resolve().parents[3] / "shared/data/lmo/models_eval/models_info.json"
-
 
 def test_no_symmetry_gives_identity_only() -> None:
     syms = symmetry_transformations({"diameter": 100.0})
@@ -40,9 +38,8 @@ def test_discrete_symmetry_is_identity_plus_matrix(sym: list[float]) -> None:
     assert abs(np.trace(syms[1][0]) + 1.0) < 1e-3
 
 
-@pytest.mark.skipif(not LMO_INFO.exists(), reason="shared LM-O data not present")
-def test_lmo_models_info_symmetric_objects() -> None:
-    info = json.loads(LMO_INFO.read_text())
+def test_lmo_models_info_symmetric_objects(lmo_dir: Path) -> None:
+    info = json.loads((lmo_dir / "models_eval" / "models_info.json").read_text())
     symmetric = sorted(int(k) for k, v in info.items() if has_symmetries(v))
     assert symmetric == [10, 11]
     assert len(symmetry_transformations(info["10"])) == 2

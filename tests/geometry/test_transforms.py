@@ -18,16 +18,7 @@ from service.geometry.transforms import (
     quat_xyzw_from_matrix,
     rotation_angle_deg,
 )
-from tests.geometry.conftest import K_LMO
-
-BOX = {
-    "min_x": -37.93,
-    "min_y": -38.80,
-    "min_z": -45.88,
-    "size_x": 75.87,
-    "size_y": 77.60,
-    "size_z": 91.77,
-}
+from tests.geometry.conftest import APE_BOX_MM, K_LMO
 
 
 def test_project_points_matches_opencv() -> None:
@@ -83,15 +74,15 @@ def test_quaternion_errors() -> None:
 
 
 def test_cuboid_corner_order_x_slowest() -> None:
-    c = cuboid_corners_mm(BOX)
-    lo = np.array([BOX["min_x"], BOX["min_y"], BOX["min_z"]])
-    hi = lo + np.array([BOX["size_x"], BOX["size_y"], BOX["size_z"]])
+    c = cuboid_corners_mm(APE_BOX_MM)
+    lo = np.array([APE_BOX_MM["min_x"], APE_BOX_MM["min_y"], APE_BOX_MM["min_z"]])
+    hi = lo + np.array([APE_BOX_MM["size_x"], APE_BOX_MM["size_y"], APE_BOX_MM["size_z"]])
     np.testing.assert_allclose(c[0], lo)
     np.testing.assert_allclose(c[1], [lo[0], lo[1], hi[2]])
     np.testing.assert_allclose(c[2], [lo[0], hi[1], lo[2]])
     np.testing.assert_allclose(c[4], [hi[0], lo[1], lo[2]])
     np.testing.assert_allclose(c[7], hi)
-    k = box_keypoints_mm(BOX)
+    k = box_keypoints_mm(APE_BOX_MM)
     assert k.shape == (9, 3)
     np.testing.assert_allclose(k[8], (lo + hi) / 2)
     np.testing.assert_allclose(k[:8].mean(axis=0), k[8])
@@ -101,7 +92,7 @@ def test_box_errors() -> None:
     with pytest.raises(ShapeError):
         cuboid_corners_mm({"min_x": 0.0})
     with pytest.raises(DegenerateInput):
-        cuboid_corners_mm({**BOX, "size_y": 0.0})
+        cuboid_corners_mm({**APE_BOX_MM, "size_y": 0.0})
 
 
 @settings(max_examples=50, deadline=None)

@@ -1,73 +1,12 @@
-"""Detector decoding: YOLOv8 raw head, end-to-end outputs, class-wise NMS, letterbox mapping."""
+"""The pipeline's detector side: letterbox mapping, boxes back in image pixels, crop windows."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from service.errors import InferenceError
-from service.pipeline.detector import decode_end2end, decode_yolov8, nms_classwise
+from service.pipeline.detector import Detections, in_image
 from service.pipeline.preprocess import crop_window, letterbox_image, letterbox_params
-
-
-def head(anchors: list[tuple[float, float, float, float, int, float]], c: int) -> np.ndarray:
-    out = np.zeros((4 + c, len(anchors)), np.float32)
-    for a, (cx, cy, w, h, cls, s) in enumerate(anchors):
-        out[:4, a] = [cx, cy, w, h]
-        out[4 + cls, a] = s
-    return out
-
-
-def test_yolov8_keeps_confident_anchors_and_suppresses_duplicates() -> None:
-    raw = head(
-        [
-            (50, 50, 20, 20, 0, 0.9),
-            (51, 50, 20, 20, 0, 0.8),
-            (51, 50, 20, 20, 1, 0.7),
-            (200, 100, 10, 30, 1, 0.6),
-            (10, 10, 5, 5, 0, 0.1),
-        ],
-        c=2,
-    )
-    det = decode_yolov8(
-        raw, num_classes=2, score_threshold=0.25, iou_threshold=0.5, max_detections=10
-    )
-    assert det.scores.tolist() == pytest.approx([0.9, 0.7, 0.6])
-    assert det.class_idx.tolist() == [0, 1, 1]  # NMS is class-wise: the class-1 twin survives
-    np.testing.assert_allclose(det.boxes_xyxy[0], [40, 40, 60, 60])
-
-
-def test_yolov8_max_detections_and_shape_check() -> None:
-    raw = head([(10 * i + 5, 5, 4, 4, 0, 0.5 + i / 100) for i in range(20)], c=1)
-    det = decode_yolov8(
-        raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5, max_detections=5
-    )
-    assert len(det) == 5 and det.scores[0] == pytest.approx(0.69)
-    with pytest.raises(InferenceError, match=r"\[4\+3, A\]"):
-        decode_yolov8(raw, num_classes=3, score_threshold=0.2, iou_threshold=0.5, max_detections=5)
-
-
-def test_yolov8_ignores_nan_and_degenerate_boxes() -> None:
-    raw = head([(50, 50, 20, 20, 0, 0.9), (60, 60, 0, 20, 0, 0.9)], c=1)
-    raw[0, 0] = np.nan
-    det = decode_yolov8(
-        raw, num_classes=1, score_threshold=0.25, iou_threshold=0.5, max_detections=5
-    )
-    assert len(det) == 0
-
-
-def test_end2end_filters_padding_and_bad_labels() -> None:
-    boxes = np.array([[0, 0, 10, 10], [5, 5, 20, 20], [0, 0, 1, 1], [1, 1, 2, 2]], np.float32)
-    scores = np.array([0.3, 0.9, 0.0, 0.8], np.float32)
-    labels = np.array([1, 0, 0, 7])
-    det = decode_end2end(
-        boxes, scores, labels, num_classes=2, score_threshold=0.25, max_detections=10
-    )
-    assert det.scores.tolist() == pytest.approx([0.9, 0.3]) and det.class_idx.tolist() == [0, 1]
-
-
-def test_nms_of_nothing() -> None:
-    assert nms_classwise(np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64), 0.5).size == 0
 
 
 def test_letterbox_round_trip() -> None:
@@ -79,6 +18,15 @@ def test_letterbox_round_trip() -> None:
     img = np.full((480, 640, 3), 200, np.uint8)
     out, _ = letterbox_image(img, (320, 320))
     assert out.shape == (320, 320, 3) and out[0, 0, 0] == 114 and out[160, 160, 0] == 200
+
+
+def test_boxes_map_back_to_the_image_and_are_clipped() -> None:
+    lb = letterbox_params((480, 640), (320, 320))  # scale 0.5, pad_y 40
+    boxes_in = np.array([[50.0, 65.0, 150.0, 240.0], [-20.0, 30.0, 10.0, 60.0], [0, 0, 0.2, 50]])
+    det = Detections(boxes_in, np.array([0.9, 0.8, 0.7]), np.array([0, 1, 1]))
+    out = in_image(det, lb, (480, 640))
+    np.testing.assert_allclose(out.boxes_xyxy, [[100, 50, 300, 400], [0, 0, 20, 40]])
+    assert out.scores.tolist() == [0.9, 0.8] and out.class_idx.tolist() == [0, 1]
 
 
 def test_crop_window_is_square_and_centred() -> None:

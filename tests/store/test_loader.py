@@ -9,8 +9,9 @@ from pathlib import Path
 import pytest
 
 from service.errors import ManifestError, StoreError
+from service.kinds.registry import KINDS
 from service.store.loader import load_store, onnx_session_factory
-from tests.support.stores import Scenario
+from service.testing.stores import Scenario
 
 FACTORY = onnx_session_factory(1, 1)
 
@@ -67,6 +68,31 @@ def test_unknown_kind_and_missing_field(store_copy: Path) -> None:
     edit(m, lambda d: (d.update(kind="yolov8"), d.pop("classes")))
     with pytest.raises(ManifestError, match="classes"):
         load_store(store_copy, FACTORY)
+
+
+@pytest.mark.parametrize(
+    "model,change,field,needle",
+    [
+        (
+            "pose-nocs",
+            lambda d: d.update(kind="keypoints4d"),
+            "kind",
+            "unknown kind 'keypoints4d'; known: " + ", ".join(KINDS),
+        ),
+        ("det", lambda d: d.update(role="pose"), "role", "is a detector kind"),
+        ("det", lambda d: d["outputs"].append(dict(d["outputs"][0], name="more")), "outputs", ""),
+        ("det", lambda d: d["outputs"][0].update(shape=[-1, 6, 16]), "outputs[0].shape", "4 + 1"),
+    ],
+    ids=["unknown-kind", "role", "one-output", "4+C"],
+)
+def test_contract_breaches_name_file_and_field(
+    store_copy: Path, model: str, change, field: str, needle: str
+) -> None:
+    m = store_copy / f"models/{model}/manifest.json"
+    edit(m, change)
+    with pytest.raises(ManifestError) as info:
+        load_store(store_copy, FACTORY)
+    assert info.value.field == field and info.value.path == str(m) and needle in info.value.detail
 
 
 def test_corrupt_onnx_file_is_a_store_error(store_copy: Path) -> None:

@@ -3,18 +3,18 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
-import pytest
 
-from training.build_store import write_object_set, write_pipelines
-from training.lmo import LMO_DIR, OBJ_IDS, box_keypoints_mm, models_info
+from service.geometry.transforms import box_keypoints_mm
+from service.store import objects
+from training.build_store import N_SURFACE_POINTS, write_object_set, write_pipelines
+from training.lmo import OBJ_IDS, all_keypoints_mm, load_mesh, models_info
 
-pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
 
-
-def test_box_keypoints_order_x_slowest_then_centre() -> None:
-    info = models_info()[1]
+def test_box_keypoints_order_x_slowest_then_centre(lmo_dir: Path) -> None:
+    info = models_info(lmo_dir)[1]
     kp = box_keypoints_mm(info)
     assert kp.shape == (9, 3)
     lo = np.array([info["min_x"], info["min_y"], info["min_z"]])
@@ -23,10 +23,11 @@ def test_box_keypoints_order_x_slowest_then_centre() -> None:
     assert np.allclose(kp[1], [lo[0], lo[1], hi[2]])  # z fastest
     assert np.allclose(kp[4], [hi[0], lo[1], lo[2]])  # x slowest
     assert np.allclose(kp[8], (lo + hi) / 2)
+    assert np.array_equal(all_keypoints_mm(lmo_dir)[0], kp.astype(np.float32))
 
 
-def test_object_set_is_well_formed(tmp_path) -> None:
-    path = write_object_set(tmp_path)
+def test_object_set_is_well_formed(tmp_path: Path, lmo_dir: Path) -> None:
+    path = write_object_set(tmp_path, lmo_dir)
     data = json.loads(path.read_text())
     assert data["name"] == "lmo"
     assert [o["id"] for o in data["objects"]] == list(OBJ_IDS)
@@ -34,7 +35,8 @@ def test_object_set_is_well_formed(tmp_path) -> None:
     assert names == ["ape", "can", "cat", "driller", "duck", "eggbox", "glue", "holepuncher"]
     for o in data["objects"]:
         pts = np.load(path.parent / o["points"])
-        assert pts.dtype == np.float32 and pts.shape[1] == 3 and 1000 <= len(pts) <= 2000
+        n_vertices = len(load_mesh(o["id"], lmo_dir, sub="models_eval").vertices_mm)
+        assert pts.dtype == np.float32 and pts.shape == (min(n_vertices, N_SURFACE_POINTS), 3)
         assert len(o["keypoints_mm"]) == 9
         # the surface sample lies inside the box (mm, object frame)
         b = o["box_mm"]
@@ -45,15 +47,14 @@ def test_object_set_is_well_formed(tmp_path) -> None:
     assert syms["eggbox"] >= 1 and syms["glue"] >= 1 and syms["ape"] == 0
 
 
-def test_service_loads_the_object_set(tmp_path) -> None:
-    objects = pytest.importorskip("service.store.objects")
-    write_object_set(tmp_path)
+def test_service_loads_the_object_set(tmp_path: Path, lmo_dir: Path) -> None:
+    write_object_set(tmp_path, lmo_dir)
     loaded = objects.load_object_set(tmp_path / "objects" / "lmo")
     assert sorted(loaded.objects) == list(OBJ_IDS)
     assert loaded.objects[1].pts_obj_mm is not None
 
 
-def test_exactly_one_default_pipeline(tmp_path) -> None:
+def test_exactly_one_default_pipeline(tmp_path: Path) -> None:
     write_pipelines(tmp_path)
     pipes = [json.loads(p.read_text()) for p in (tmp_path / "pipelines").glob("*.json")]
     assert sorted(p["name"] for p in pipes) == ["lmo-rgb", "lmo-rgbd"]

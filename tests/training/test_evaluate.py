@@ -1,46 +1,139 @@
-"""Decoding and scoring helpers of training/evaluate.py."""
+"""training/evaluate.py runs the service's pipelines and scores them as ``sextant eval`` does."""
 
 from __future__ import annotations
 
+import argparse
+import json
+from pathlib import Path
+
 import numpy as np
+import pytest
 
-from training.evaluate import decode_yolov8, iou_xyxy, kabsch_w, nms
+from service.eval.bop_io import Target
+from service.eval.cli import add_eval_parser
+from service.testing.stores import BOX_MM, DIAMETER_MM, OBJECT_ID, box_surface_points, build_store
+from training.evaluate import evaluate, first_frames, markdown
 
-
-def test_decode_keeps_best_class_and_suppresses_duplicates() -> None:
-    A, C = 5, 8
-    out = np.zeros((4 + C, A), np.float32)
-    # anchors 0 and 1: the same box of class 3; anchor 2: a class-5 box; 3, 4: below threshold
-    out[:4, 0] = [50, 50, 20, 20]
-    out[:4, 1] = [51, 50, 20, 20]
-    out[:4, 2] = [100, 80, 30, 10]
-    out[4 + 3, 0], out[4 + 3, 1], out[4 + 5, 2] = 0.9, 0.8, 0.7
-    out[4 + 1, 3:] = 0.1
-    dets = decode_yolov8(out, score_thr=0.3, iou_thr=0.5)
-    assert sorted((c, round(s, 2)) for c, s, _ in dets) == [(3, 0.9), (5, 0.7)]
-    box = next(b for c, _, b in dets if c == 3)
-    assert np.allclose(box, [40, 40, 60, 60])
+PIPELINES = ("test-keypoints2d", "test-keypoints3d")
 
 
-def test_nms_and_iou() -> None:
-    boxes = np.array([[0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30]], np.float64)
-    assert nms(boxes, np.array([0.5, 0.9, 0.4]), 0.5) == [1, 2]
-    assert iou_xyxy(boxes[0], boxes[0]) == 1.0 and iou_xyxy(boxes[0], boxes[2]) == 0.0
+@pytest.fixture(scope="module")
+def store_and_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The fixture store (graphs that encode a known pose) and a one-frame BOP dataset of it."""
+    root = tmp_path_factory.mktemp("eval")
+    sc = build_store(root / "store", kinds=("keypoints2d", "keypoints3d"))
+    models = root / "data" / "models_eval"
+    models.mkdir(parents=True)
+    info = {str(OBJECT_ID): {"diameter": DIAMETER_MM, **BOX_MM}}
+    (models / "models_info.json").write_text(json.dumps(info))
+    pts = box_surface_points(500, seed=3)
+    ply = [
+        "ply",
+        "format ascii 1.0",
+        f"element vertex {len(pts)}",
+        "property float x",
+        "property float y",
+        "property float z",
+        "element face 0",
+        "property list uchar int vertex_indices",
+        "end_header",
+        *(f"{x:.4f} {y:.4f} {z:.4f}" for x, y, z in pts),
+    ]
+    (models / f"obj_{OBJECT_ID:06d}.ply").write_text("\n".join(ply) + "\n")
+    scene = root / "data" / "test" / "000000"
+    (scene / "rgb").mkdir(parents=True)
+    (scene / "depth").mkdir()
+    (scene / "rgb" / "000000.png").write_bytes(sc.rgb_png)
+    (scene / "depth" / "000000.png").write_bytes(sc.depth_png)
+    K = [sc.camera["fx"], 0, sc.camera["cx"], 0, sc.camera["fy"], sc.camera["cy"], 0, 0, 1]
+    x1, y1, x2, y2 = (float(v) for v in sc.box_xyxy)
+    files = {
+        "scene_camera": {"0": {"cam_K": K, "depth_scale": 1.0}},
+        "scene_gt": {
+            "0": [
+                {
+                    "cam_R_m2c": sc.R_cam_from_obj.reshape(-1).tolist(),
+                    "cam_t_m2c": sc.t_cam_from_obj_mm.tolist(),
+                    "obj_id": OBJECT_ID,
+                }
+            ]
+        },
+        "scene_gt_info": {
+            "0": [{"visib_fract": 1.0, "bbox_visib": [x1, y1, x2 - x1, y2 - y1]}],
+        },
+    }
+    for name, obj in files.items():
+        (scene / f"{name}.json").write_text(json.dumps(obj))
+    return root / "store", root / "data"
 
 
-def test_weighted_kabsch_recovers_a_pose() -> None:
-    rng = np.random.default_rng(0)
-    src = rng.normal(size=(9, 3)) * 50
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    x, y, z, w = q
-    R = np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
+@pytest.mark.slow
+def test_scores_are_sextant_evals_and_the_poses_are_found(
+    store_and_dataset: tuple[Path, Path], tmp_path: Path
+) -> None:
+    store, data = store_and_dataset
+    summary = evaluate(store, data, "test", pipelines=PIPELINES, reports_dir=tmp_path / "rep")
+    assert summary["frames"] == 1
+    for name in PIPELINES:
+        scores = summary["pipelines"][name]["scores"]
+        obj = scores["per_object"][str(OBJECT_ID)]
+        assert obj["n_targets"] == 1 and obj["ADD(-S)_0.1d"] == 1.0
+        assert scores["detector"]["recall"] == 1.0
+        assert scores["detector"]["false_positives"] == 0
+        assert (tmp_path / "rep" / name / "report.md").exists()
+    md = markdown(summary)
+    assert (
+        "| test-keypoints2d: detector recall (boxes of its poses, IoU >= 0.5) | 100.0 | 100.0 |"
+        in md
     )
-    t = np.array([10.0, -20.0, 700.0])
-    R_est, t_est = kabsch_w(src, src @ R.T + t, np.ones(9))
-    assert np.allclose(R_est, R, atol=1e-9) and np.allclose(t_est, t, atol=1e-6)
+    assert "| test-keypoints3d (pose-keypoints3d): ADD(-S) < 0.1 d | 100.0 | 100.0 |" in md
+
+    # `sextant eval --pipeline` on the same data reports the same scores
+    parser = argparse.ArgumentParser(prog="sextant")
+    add_eval_parser(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "cli"
+    args = parser.parse_args(
+        ["eval", "--dataset", str(data), "--pipeline", PIPELINES[0], "--store", str(store)]
+        + ["--no-vsd", "--out", str(out)]
+    )
+    assert args.func(args) == 0
+    cli = json.loads((out / "scores.json").read_text())
+    ours = summary["pipelines"][PIPELINES[0]]["scores"]
+    for key in ("per_object", "mean_over_objects", "bop19", "detection", "counts"):
+        assert cli[key] == ours[key], key
+
+
+def test_first_frames_keeps_whole_images() -> None:
+    tg = [Target(0, 2, 1, 1), Target(0, 0, 1, 1), Target(0, 0, 5, 2), Target(1, 0, 1, 1)]
+    assert first_frames(tg, 1) == [Target(0, 0, 1, 1), Target(0, 0, 5, 2)]
+    assert first_frames(tg, 2) == tg[:3]
+    assert first_frames(tg, None) == tg
+
+
+def test_markdown_names_the_lmo_objects() -> None:
+    per = {"n_targets": 4, "ADD(-S)_0.1d": 0.5}
+    scores = {
+        "per_object": {"1": per, "10": {**per, "ADD(-S)_0.1d": 0.25}},
+        "mean_over_objects": {"ADD(-S)_0.1d": 0.375},
+        "bop19": {"AR": 0.4, "vsd_available": False},
+        "detector": {
+            "recall": 0.75,
+            "false_positives_per_image": 0.5,
+            "per_object": {"1": {"recall": 1.0}, "10": {"recall": 0.5}},
+        },
+    }
+    md = markdown(
+        {
+            "split": "test",
+            "frames": 8,
+            "pipelines": {"lmo-rgb": {"pose_model": "lmo-kp2d", "scores": scores}},
+        }
+    )
+    assert "| | ape | eggbox | mean |" in md
+    assert "| instances | 4 | 4 | 8 |" in md
+    assert "| lmo-rgb (lmo-kp2d): ADD(-S) < 0.1 d | 50.0 | 25.0 | 37.5 |" in md
+    assert (
+        "| lmo-rgb: detector recall (boxes of its poses, IoU >= 0.5) | 100.0 | 50.0 | 75.0 |" in md
+    )
+    assert "BOP19 AR (MSSD and MSPD only) 40.0" in md
+    assert np.isclose(0.375, scores["mean_over_objects"]["ADD(-S)_0.1d"])

@@ -3,25 +3,23 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from training.bop_io import load_split
-from training.lmo import LMO_DIR
-
-pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
+from service.eval.bop_io import open_dataset
+from training.lmo import camera_K, load_camera
 
 
 @pytest.fixture(scope="module")
-def generated(tmp_path_factory, egl_renderer_factory):
+def generated(tmp_path_factory, egl_renderer_factory, lmo_dir: Path) -> Path:
     from training.generate import generate
-    from training.lmo import camera_K, load_camera
 
-    egl_renderer_factory(8, 8, camera_K(load_camera()))  # skip early without EGL
+    egl_renderer_factory(8, 8, camera_K(load_camera(lmo_dir)))  # skip early without EGL
     out = tmp_path_factory.mktemp("syn")
-    generate(out, "train", frames=2, seed=7)
+    generate(out, "train", frames=2, seed=7, lmo_dir=lmo_dir)
     return out / "train"
 
 
@@ -56,10 +54,10 @@ def test_bop_files_are_well_formed(generated) -> None:
                     assert abs(np.median(d) - gt["cam_t_m2c"][2]) < 150
 
 
-def test_generation_is_deterministic(generated, tmp_path) -> None:
+def test_generation_is_deterministic(generated, tmp_path, lmo_dir: Path) -> None:
     from training.generate import generate
 
-    generate(tmp_path, "train", frames=2, seed=7)
+    generate(tmp_path, "train", frames=2, seed=7, lmo_dir=lmo_dir)
     a = (generated / "000000" / "scene_gt.json").read_text()
     b = (tmp_path / "train" / "000000" / "scene_gt.json").read_text()
     assert a == b
@@ -68,8 +66,17 @@ def test_generation_is_deterministic(generated, tmp_path) -> None:
     assert np.array_equal(da, db)
 
 
-def test_load_split_reads_it_back(generated) -> None:
-    frames = load_split(generated)
-    assert len(frames) == 2
-    assert frames[0].K.shape == (3, 3)
-    assert all(ins.mask_path.exists() for fr in frames for ins in fr.instances)
+def test_the_service_reads_it_as_a_bop_dataset(generated, lmo_dir: Path) -> None:
+    ds = open_dataset(generated.parent, "train")  # models_eval/ was copied beside the split
+    assert ds.models_info == {
+        int(k): v
+        for k, v in json.loads((lmo_dir / "models_eval" / "models_info.json").read_text()).items()
+    }
+    assert ds.scene_ids == [0] and ds.image_ids(0) == [0, 1]
+    assert np.allclose(ds.K(0, 1), camera_K(load_camera(lmo_dir)))
+    for im_id in (0, 1):
+        gts = ds.gt(0, im_id)
+        assert gts and all(g.px_count_visib is not None for g in gts)
+        assert all(ds.mask_visib_path(0, im_id, k).exists() for k in range(len(gts)))
+        depth = ds.depth_mm(0, im_id)
+        assert depth is not None and depth.shape == (480, 640)

@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+import onnxruntime as ort
 import pytest
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("onnx")
-ort = pytest.importorskip("onnxruntime")
+torch = pytest.importorskip("torch", reason="the networks need the [train] extra's torch")
 
 from training.nets import Detector, Keypoints2D, Keypoints3D  # noqa: E402
 from training.train_detector import build_targets  # noqa: E402

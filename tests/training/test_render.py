@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
-import pytest
 
-from training.lmo import LMO_DIR, camera_K, load_camera, load_mesh
-from training.render import Draw, Light, projection_from_K
-
-pytestmark = pytest.mark.skipif(not LMO_DIR.exists(), reason="LM-O object data not found")
+from training.lmo import camera_K, load_camera, load_mesh
+from training.render import Draw, Light, projection_from_K, vertex_normals
 
 
 def test_projection_matrix_maps_principal_point_to_centre_of_pixel() -> None:
@@ -23,19 +22,27 @@ def test_projection_matrix_maps_principal_point_to_centre_of_pixel() -> None:
     assert -1 < ndc[2] < 1
 
 
-def test_render_matches_cv2_project_points(egl_renderer_factory) -> None:
-    K = camera_K(load_camera())
+def test_vertex_normals_of_a_tetrahedron_point_outwards() -> None:
+    pts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    n = vertex_normals(pts, faces)
+    assert n.dtype == np.float32 and np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.allclose(n[0], -np.ones(3) / np.sqrt(3), atol=1e-6)  # away from the centroid
+    assert np.all(np.einsum("ij,ij->i", n, pts - pts.mean(0)) > 0)
+
+
+def test_render_matches_cv2_project_points(egl_renderer_factory, lmo_dir: Path) -> None:
+    K = camera_K(load_camera(lmo_dir))
     r = egl_renderer_factory(640, 480, K)
-    mesh = load_mesh(1)  # ape
-    r.add_mesh("ape", mesh.pts_obj_mm, mesh.faces, mesh.normals, mesh.colors)
+    mesh = load_mesh(1, lmo_dir)  # ape
+    r.add_ply_mesh("ape", mesh)
+    pts_mm = mesh.vertices_mm
     R = cv2.Rodrigues(np.array([2.0, 0.3, 0.1]))[0]
     t_m = np.array([0.04, -0.03, 0.6])
     rgb, depth_m, inst = r.render([Draw("ape", R, t_m, 1)], Light())
     mask = inst == 1
     assert mask.sum() > 1000
-    uv, _ = cv2.projectPoints(
-        mesh.pts_obj_mm.astype(np.float64), cv2.Rodrigues(R)[0], t_m * 1000, K, None
-    )
+    uv, _ = cv2.projectPoints(pts_mm, cv2.Rodrigues(R)[0], t_m * 1000, K, None)
     uv = uv.reshape(-1, 2)
     ys, xs = np.nonzero(mask)
     # the silhouette's extent equals the projected vertices' extent to about a pixel
@@ -46,6 +53,6 @@ def test_render_matches_cv2_project_points(egl_renderer_factory) -> None:
     near = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     assert near[ui[:, 1], ui[:, 0]].mean() > 0.99
     # depth is metric camera z: nearest surface point's z
-    z_pts = (mesh.pts_obj_mm @ R.T)[:, 2] / 1000 + t_m[2]
+    z_pts = (pts_mm @ R.T)[:, 2] / 1000 + t_m[2]
     assert abs(depth_m[mask].min() - z_pts.min()) < 2e-3
     assert rgb[mask].mean() > 20 and rgb[~mask].max() == 0

@@ -1,10 +1,16 @@
-"""Fixture model stores: one pipeline per pose kind, with graphs that encode a known pose."""
+"""Fixture model stores: one pipeline per pose kind, with graphs that encode a known pose.
+
+One scene (``H`` x ``W``, camera ``K``) holds one box-shaped object ``OBJECT_ID`` at the pose
+``R_TRUE``, ``T_TRUE_MM``; every pose model of :func:`build_store` answers with outputs from which
+the service must recover that pose.
+"""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -12,7 +18,7 @@ import numpy as np
 from service.geometry.backproject import backproject_depth, sample_points
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
 from service.pipeline.preprocess import crop_window, letterbox_params
-from tests.support.onnx_graphs import constant_model, densepose_model, yolov8_detector
+from service.testing.onnx_graphs import constant_model, densepose_model, yolov8_detector
 
 KINDS = ("keypoints2d", "vectorfield", "keypoints3d", "densepose", "nocs")
 H, W = 480, 640
@@ -53,10 +59,14 @@ def scene_images() -> tuple[bytes, bytes, np.ndarray]:
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
     depth = np.full((H, W), int(T_TRUE_MM[2]), np.uint16)  # a wall at the object's depth
-    ok1, rgb_png = cv2.imencode(".png", rgb)
-    ok2, depth_png = cv2.imencode(".png", depth)
-    assert ok1 and ok2
-    return rgb_png.tobytes(), depth_png.tobytes(), depth.astype(np.float32)
+    return _png(rgb), _png(depth), depth.astype(np.float32)
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise RuntimeError(f"cv2 cannot encode a {image.dtype} {image.shape} image as PNG")
+    return png.tobytes()
 
 
 def box_surface_points(n: int, seed: int = 0) -> np.ndarray:
@@ -79,9 +89,7 @@ def object_depth_png() -> bytes:
     depth = np.full((H, W), np.inf)
     np.minimum.at(depth, (v[inside], u[inside]), pts_cam[inside, 2])
     depth[~np.isfinite(depth)] = 0
-    ok, png = cv2.imencode(".png", np.rint(depth).astype(np.uint16))
-    assert ok
-    return png.tobytes()
+    return _png(np.rint(depth).astype(np.uint16))
 
 
 def detection_box() -> tuple[np.ndarray, np.ndarray]:
@@ -100,8 +108,13 @@ def detection_box() -> tuple[np.ndarray, np.ndarray]:
     return box_in, lb.to_image_xyxy(box_in[None])[0]
 
 
-def _manifest(name: str, role: str, kind: str, inputs: dict, outputs: dict, **pre) -> dict:
-    def spec(d: dict) -> list[dict]:
+_Specs = dict[str, tuple[list[int], str]]  # tensor name -> (shape, dtype)
+
+
+def _manifest(
+    name: str, role: str, kind: str, inputs: _Specs, outputs: _Specs, **pre: Any
+) -> dict[str, Any]:
+    def spec(d: _Specs) -> list[dict[str, Any]]:
         return [{"name": n, "shape": s, "dtype": dt} for n, (s, dt) in d.items()]
 
     return {
@@ -116,7 +129,7 @@ def _manifest(name: str, role: str, kind: str, inputs: dict, outputs: dict, **pr
     }
 
 
-def _write(root: Path, rel: str, obj: dict) -> None:
+def _write(root: Path, rel: str, obj: dict[str, Any]) -> None:
     path = root / rel
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(obj, indent=1))
@@ -202,7 +215,7 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
     for kind in kinds:
         name = f"pose-{kind}"
         inputs = {"image": ([-1, 3, CROP, CROP], "float32")}
-        extra: dict = {}
+        extra: dict[str, Any] = {}
         if kind in ("keypoints3d", "densepose"):
             inputs["points"] = ([-1, NUM_POINTS, 3], "float32")
             extra["num_points"] = NUM_POINTS

@@ -1,23 +1,22 @@
-"""The five pose-model kinds: how each one's outputs become a pose (a registry, not an elif chain).
+"""Pose kinds' solve steps: one crop's model outputs -> a pose.
 
-Each kind is a function ``solve(outputs, ctx) -> Solution`` where ``outputs`` are one crop's model
-outputs with the batch and class axes already taken away, and ``ctx`` holds what the crop came
-from. Confidences here are the pose's own (0..1); the pipeline multiplies in the detection score.
+Each step is ``solve(outputs, ctx) -> Solution`` where ``outputs`` are one crop's model outputs
+with the batch and class axes already taken away, and ``ctx`` holds what the crop came from.
+Confidences here are the pose's own (0..1); the pipeline multiplies in the detection score.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from service.errors import DegenerateInput, InferenceError
 from service.geometry.densepose import average_poses, select_best_pose
-from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
-from service.geometry.rigid import fit_rigid_ransac
+from service.geometry.pnp import PnPResult, solve_pnp_ransac, solve_pnp_uncertainty
+from service.geometry.rigid import RigidFit, fit_rigid_ransac
 from service.geometry.voting import vote_keypoints
-from service.pipeline.preprocess import CropWindow
+from service.kinds.crop import CropWindow
 from service.store.manifest import SolverSettings
 from service.store.objects import ObjectModel
 
@@ -48,9 +47,6 @@ class Solution:
     size_m: tuple[float, float, float] | None = None
 
 
-SolveFn = Callable[[dict[str, np.ndarray], CropContext], Solution]
-
-
 def _get(outputs: dict[str, np.ndarray], name: str, shape: tuple[int | None, ...]) -> np.ndarray:
     """One output with its shape checked (None = any size)."""
     a = outputs.get(name)
@@ -70,7 +66,37 @@ def _clip01(x: float) -> float:
     return float(min(max(x, 0.0), 1.0))
 
 
+def _from_pnp(res: PnPResult, confidence: float, method: str) -> Solution:
+    return Solution(
+        res.R_cam_from_obj,
+        res.t_cam_from_obj_mm,
+        _clip01(confidence),
+        method,
+        res.num_inliers,
+        reprojection_error_px=res.reprojection_error_px,
+    )
+
+
+def _from_fit(
+    fit: RigidFit,
+    t_mm: np.ndarray,
+    confidence: float,
+    method: str,
+    size_m: tuple[float, float, float] | None = None,
+) -> Solution:
+    return Solution(
+        fit.R,
+        t_mm,
+        _clip01(confidence),
+        method,
+        fit.num_inliers,
+        fit_rmse_mm=fit.rmse,
+        size_m=size_m,
+    )
+
+
 def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``keypoints`` (K, 2) crop-normalised, ``confidence`` (K,) -> weighted PnP-RANSAC + LM."""
     k = len(ctx.obj.keypoints_mm)
     kp = _get(outputs, "keypoints", (k, 2))
     conf = np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
@@ -83,19 +109,12 @@ def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         reprojection_px=ctx.solver.pnp_reprojection_px,
         iterations=ctx.solver.ransac_iterations,
     )
-    inl = res.inlier_mask
-    confidence = float(conf[inl].mean()) * res.num_inliers / k
-    return Solution(
-        res.R_cam_from_obj,
-        res.t_cam_from_obj_mm,
-        _clip01(confidence),
-        "pnp_ransac_lm",
-        res.num_inliers,
-        reprojection_error_px=res.reprojection_error_px,
-    )
+    confidence = float(conf[res.inlier_mask].mean()) * res.num_inliers / k
+    return _from_pnp(res, confidence, "pnp_ransac_lm")
 
 
 def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``mask`` (S, S), ``vectors`` (2K, S, S) -> RANSAC voting -> uncertainty-aware PnP."""
     k, s = len(ctx.obj.keypoints_mm), ctx.input_size
     mask_p = _get(outputs, "mask", (s, s))
     vectors = _get(outputs, "vectors", (2 * k, s, s))
@@ -114,17 +133,12 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
     cov_px2 = vote.covariances_px2 * px_per_map**2
     res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
     confidence = float(mask_p[mask].mean()) * float(np.mean(vote.inlier_fraction))
-    return Solution(
-        res.R_cam_from_obj,
-        res.t_cam_from_obj_mm,
-        _clip01(confidence),
-        "voting_uncertainty_pnp",
-        res.num_inliers,
-        reprojection_error_px=res.reprojection_error_px,
-    )
+    return _from_pnp(res, confidence, "voting_uncertainty_pnp")
 
 
 def solve_keypoints3d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``keypoints`` (K, 3) metres relative to the centroid, ``confidence`` (K,) optional ->
+    weighted Kabsch-RANSAC of ``keypoints_mm`` onto them."""
     if ctx.centroid_m is None:
         raise DegenerateInput("keypoints3d needs depth points", field="depth")
     k = len(ctx.obj.keypoints_mm)
@@ -143,17 +157,12 @@ def solve_keypoints3d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         weights=np.maximum(conf, 1e-3),
     )
     confidence = float(conf[fit.inlier_mask].mean()) * fit.num_inliers / k
-    return Solution(
-        fit.R,
-        fit.t,
-        _clip01(confidence),
-        "kabsch_ransac",
-        fit.num_inliers,
-        fit_rmse_mm=fit.rmse,
-    )
+    return _from_fit(fit, fit.t, confidence, "kabsch_ransac")
 
 
 def solve_densepose(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """Per input point: ``rotation`` (N, 4) quaternion xyzw, ``translation`` (N, 3) metres from
+    the point, ``confidence`` (N,) -> the best point's pose or the weighted average."""
     if ctx.pts_centred_m is None or ctx.centroid_m is None:
         raise DegenerateInput("densepose needs depth points", field="depth")
     n = len(ctx.pts_centred_m)
@@ -177,6 +186,7 @@ def solve_densepose(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solutio
 
 
 def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``nocs`` (3, S, S), ``mask`` (S, S) + the depth image -> Umeyama-RANSAC with scale."""
     if ctx.depth_mm is None:
         raise DegenerateInput("nocs needs a depth image", field="depth")
     s = ctx.input_size
@@ -215,21 +225,6 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
     extent = 2.0 * np.abs(src_nocs[inl]).max(axis=0)
     size_m = tuple(float(x) for x in extent * fit.scale / 1000.0)
     confidence = float(mask_p[rows[ok], cols[ok]].mean()) * fit.num_inliers / len(z)
-    return Solution(
-        fit.R,
-        t_mm,
-        _clip01(confidence),
-        "umeyama_ransac",
-        fit.num_inliers,
-        fit_rmse_mm=fit.rmse,
-        size_m=(size_m[0], size_m[1], size_m[2]),
+    return _from_fit(
+        fit, t_mm, confidence, "umeyama_ransac", size_m=(size_m[0], size_m[1], size_m[2])
     )
-
-
-SOLVERS: dict[str, SolveFn] = {
-    "keypoints2d": solve_keypoints2d,
-    "vectorfield": solve_vectorfield,
-    "keypoints3d": solve_keypoints3d,
-    "densepose": solve_densepose,
-    "nocs": solve_nocs,
-}

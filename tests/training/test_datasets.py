@@ -1,0 +1,77 @@
+"""The training sets read a BOP split with the service's reader and crop as the service does."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch", reason="the training sets need the [train] extra's torch")
+
+from service.geometry.transforms import box_keypoints_mm, project_points  # noqa: E402
+from service.pipeline.preprocess import crop_and_resize, crop_window  # noqa: E402
+from training.bop_write import Annotation, SceneWriter  # noqa: E402
+from training.crops import box_points, normalise  # noqa: E402
+from training.datasets import Cache, DetectorSet, PoseSet, build_cache, jitter_box  # noqa: E402
+from training.lmo import models_info  # noqa: E402
+
+K = np.array([[572.4114, 0, 325.2611], [0, 573.57043, 242.04899], [0, 0, 1]])
+R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
+T_MM = np.array([20.0, -10.0, 600.0])
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory: pytest.TempPathFactory) -> Cache:
+    root = tmp_path_factory.mktemp("bop")
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, size=(480, 640, 3), dtype=np.uint8)
+    depth = np.zeros((480, 640), np.uint16)
+    mask = np.zeros((480, 640), bool)
+    mask[200:260, 330:400] = True
+    depth[mask] = 600
+    writer = SceneWriter(root / "train" / "000000")
+    writer.add(0, rgb, depth, K, [Annotation(1, R, T_MM, mask, mask)], jpeg_quality=95)
+    writer.close()
+    return Cache(build_cache(root / "train", root / "cache"))
+
+
+def test_cache_holds_the_frame_and_instance(cache: Cache) -> None:
+    assert cache.rgb.shape == (1, 480, 640, 3) and cache.depth[0, 230, 350] == 600
+    assert (cache.inst[0] == 1).sum() == 60 * 70
+    row = cache.instances[0]
+    assert row["cls"] == 0 and row["px_visib"] == 60 * 70 and row["visib"] == 1.0
+    assert row["bbox_visib"].tolist() == [330, 200, 70, 60]  # BOP x, y, w, h
+    assert np.allclose(row["t_mm"], T_MM) and np.allclose(cache.K[0], K)
+
+
+def test_pose_crop_is_the_service_crop_to_the_bit(cache: Cache, lmo_dir: Path) -> None:
+    ds = PoseSet(cache, 64, 1.2, 64, augment=False, mask_size=16, lmo_dir=lmo_dir)
+    item = ds[0]
+    box_xyxy = (330.0, 200.0, 400.0, 260.0)
+    window = crop_window(box_xyxy, 1.2)
+    served = normalise(crop_and_resize(np.asarray(cache.rgb[0]), window, 64))
+    assert np.array_equal(item["image"].numpy(), served)
+    # keypoint targets are the projected box keypoints in the service's crop coordinates
+    kp_px = project_points(box_keypoints_mm(models_info(lmo_dir)[1]), R, T_MM, K)
+    assert np.allclose(window.to_image_px(item["kp2d"].numpy()), kp_px, atol=1e-3)
+    assert item["mask"].shape == (16, 16) and item["mask"].sum() > 100
+    pts, c, _, _ = box_points(np.asarray(cache.depth[0]), K, np.array(box_xyxy), 64)
+    assert np.allclose(item["points"].numpy(), pts) and item["point_on_obj"].all()
+    # 3D targets: the keypoints in the camera frame, metres, minus the points' centroid
+    kp_cam_m = (box_keypoints_mm(models_info(lmo_dir)[1]) @ R.T + T_MM) / 1000.0
+    assert np.allclose(item["kp3d"].numpy(), kp_cam_m - c, atol=1e-6)
+
+
+def test_jitter_keeps_an_xyxy_box_near_the_original() -> None:
+    box = np.array([330.0, 200.0, 400.0, 260.0])
+    assert np.allclose(jitter_box(np.random.default_rng(0), box, 0.0), box)
+    j = jitter_box(np.random.default_rng(1), box, 0.15)
+    assert j[0] < j[2] and j[1] < j[3] and np.abs(j - box).max() < 40
+
+
+def test_detector_set_letterboxes_the_visible_box(cache: Cache) -> None:
+    image, boxes = DetectorSet(cache, (256, 320), augment=False)[0]
+    assert tuple(image.shape) == (3, 256, 320)
+    s = 0.5  # 640 x 480 into 320 x 256: scale 0.5, 8 px padding above and below
+    assert np.allclose(boxes.numpy(), [[0, 330 * s, 200 * s + 8, 400 * s, 260 * s + 8]])
