@@ -31,8 +31,8 @@ SETTINGS = (
     (6, 320, 1, 1),
 )
 # index of the last block of each output stride in ``features``
-TAP_8, TAP_16, TAP_32 = 6, 13, 17
-CHANNELS = {TAP_8: 32, TAP_16: 96, TAP_32: 320}
+TAP_4, TAP_8, TAP_16, TAP_32 = 3, 6, 13, 17
+CHANNELS = {TAP_4: 24, TAP_8: 32, TAP_16: 96, TAP_32: 320}
 
 
 def _conv_bn_relu6(cin: int, cout: int, k: int, s: int = 1, groups: int = 1) -> nn.Sequential:
@@ -75,14 +75,20 @@ class MobileNetV2Features(nn.Module):
                 cin = c
         self.features = nn.Sequential(*blocks)
 
+    def run(self, x: torch.Tensor, taps: tuple[int, ...]) -> list[torch.Tensor]:
+        """The outputs of ``features[i]`` for each i in ``taps`` (ascending); the blocks after
+        the last tap are not run."""
+        out = []
+        for i, block in enumerate(self.features[: taps[-1] + 1]):
+            x = block(x)
+            if i in taps:
+                out.append(x)
+        return out
+
     def forward_taps(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Feature maps at strides 8, 16 and 32 (32, 96 and 320 channels)."""
-        taps = []
-        for i, block in enumerate(self.features):
-            x = block(x)
-            if i in (TAP_8, TAP_16, TAP_32):
-                taps.append(x)
-        return taps[0], taps[1], taps[2]
+        c8, c16, c32 = self.run(x, (TAP_8, TAP_16, TAP_32))
+        return c8, c16, c32
 
 
 def weights_path() -> Path:

@@ -74,8 +74,11 @@ def load_trained(name: str) -> tuple[nn.Module, dict]:
             extra.get("arch", "scratch"), extra["width"], pretrained=False
         )
     else:
-        kind = "kp2d" if name == "lmo-kp2d" else "kp3d"
-        model = build_model(kind, extra.get("width"))
+        if name == "lmo-kp3d":
+            kind = "kp3d"
+        else:
+            kind = "kp2d" if extra.get("arch") == "mobilenetv2" else "kp2d_scratch"
+        model = build_model(kind, extra.get("width"), pretrained=False)
     load_checkpoint(path, model)
     model.eval()
     return model, {**extra, "epochs": ck["epoch"], "wall_s": ck["wall_s"], "history": ck["history"]}

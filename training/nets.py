@@ -7,7 +7,15 @@ import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
-from training.backbone import CHANNELS, TAP_8, TAP_16, TAP_32, MobileNetV2Features, freeze_until
+from training.backbone import (
+    CHANNELS,
+    TAP_4,
+    TAP_8,
+    TAP_16,
+    TAP_32,
+    MobileNetV2Features,
+    freeze_until,
+)
 
 NUM_CLASSES = 8
 NUM_KP = 9
@@ -196,6 +204,60 @@ class Keypoints2D(nn.Module):
         kp = (votes * w).sum(3)
         spread = ((votes - kp.unsqueeze(3)) ** 2 * w).sum(3).sum(-1).clamp(min=1e-12).sqrt()
         return kp, torch.exp(-spread / 0.05)
+
+
+class MobileKeypoints2D(Keypoints2D):
+    """:class:`Keypoints2D`'s voting head and outputs on ImageNet-pretrained MobileNetV2 features
+    (strides 4, 8 and 16, upsampled to stride 4); ``features[0..frozen]`` stay frozen."""
+
+    def __init__(
+        self,
+        size: int = 128,
+        num_classes: int = NUM_CLASSES,
+        num_kp: int = NUM_KP,
+        width: int = 64,
+        frozen: int = TAP_8,
+        pretrained: bool = True,
+    ) -> None:
+        nn.Module.__init__(self)
+        w = width
+        self.c, self.k, self.size, self.frozen = num_classes, num_kp, size, frozen
+        self.backbone = MobileNetV2Features()
+        if pretrained:
+            from training.backbone import load_imagenet
+
+            load_imagenet(self.backbone)
+        freeze_until(self.backbone, frozen)
+        self.lat16 = conv_bn(CHANNELS[TAP_16], w, 1)
+        self.lat8 = conv_bn(CHANNELS[TAP_8] + w, w, 1)
+        self.lat4 = conv_bn(CHANNELS[TAP_4] + w, w, 1)
+        self.refine = Residual(w)
+        self.offset = nn.Conv2d(w, num_classes * num_kp * 2, 1)
+        self.weight = nn.Conv2d(w, num_classes, 1)
+        self.seg = nn.Conv2d(w, 1, 1)
+        g = size // 4
+        centres = (torch.arange(g, dtype=torch.float32) + 0.5) / g
+        self.register_buffer("grid_x", centres.view(1, g).expand(g, g).reshape(1, 1, 1, -1))
+        self.register_buffer("grid_y", centres.view(g, 1).expand(g, g).reshape(1, 1, 1, -1))
+
+    def train(self, mode: bool = True) -> MobileKeypoints2D:
+        super().train(mode)
+        freeze_until(self.backbone, self.frozen)
+        return self
+
+    def features4(self, image: torch.Tensor) -> torch.Tensor:
+        c4, c8, c16 = self.backbone.run(image, (TAP_4, TAP_8, TAP_16))
+        u8 = self.lat8(torch.cat([c8, F.interpolate(self.lat16(c16), size=c8.shape[-2:])], 1))
+        return self.refine(self.lat4(torch.cat([c4, F.interpolate(u8, size=c4.shape[-2:])], 1)))
+
+    def forward_votes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        u4 = self.features4(image)
+        B = image.shape[0]
+        off = self.offset(u4).flatten(2).view(B, self.c, self.k, 2, -1)
+        votes = torch.stack([self.grid_x + off[:, :, :, 0], self.grid_y + off[:, :, :, 1]], -1)
+        seg = self.seg(u4).flatten(1)
+        logits = self.weight(u4).flatten(2) + F.logsigmoid(seg).unsqueeze(1)
+        return votes, torch.softmax(logits, 2), seg
 
 
 class Keypoints3D(nn.Module):

@@ -11,18 +11,32 @@ import argparse
 import torch
 from torch.nn import functional as F  # noqa: N812
 
+from training.backbone import WEIGHTS_SOURCE
 from training.datasets import Cache, PoseSet, build_cache
-from training.nets import Keypoints2D, Keypoints3D
+from training.nets import Keypoints2D, Keypoints3D, MobileKeypoints2D
 from training.trainer import add_common_args, epoch_loader, train
 
 CONFIGS = {
+    # 2D keypoints on 128 px crops from an ImageNet-pretrained MobileNetV2 (training.backbone)
     "kp2d": {
+        "name": "lmo-kp2d",
+        "size": 128,
+        "padding": 1.2,
+        "num_points": 0,
+        "width": 64,
+        "mask_size": 32,
+        "arch": "mobilenetv2",
+        "pretrained": WEIGHTS_SOURCE,
+    },
+    # the first bundled kp2d model: from scratch on 64 px crops
+    "kp2d_scratch": {
         "name": "lmo-kp2d",
         "size": 64,
         "padding": 1.2,
         "num_points": 0,
         "width": 16,
         "mask_size": 16,
+        "arch": "scratch",
     },
     "kp3d": {"name": "lmo-kp3d", "size": 48, "padding": 1.2, "num_points": 256, "width": 16},
 }
@@ -103,10 +117,14 @@ def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, 
     }
 
 
-def build_model(kind: str, width: int | None = None) -> torch.nn.Module:
+def build_model(kind: str, width: int | None = None, pretrained: bool = True) -> torch.nn.Module:
+    """The network of ``CONFIGS[kind]``; ``pretrained=False`` skips loading ImageNet weights
+    (when a checkpoint is loaded next)."""
     cfg = CONFIGS[kind]
     w = width or cfg["width"]
-    if kind == "kp2d":
+    if cfg.get("arch") == "mobilenetv2":
+        return MobileKeypoints2D(size=cfg["size"], width=w, pretrained=pretrained)
+    if kind.startswith("kp2d"):
         return Keypoints2D(size=cfg["size"], width=w)
     return Keypoints3D(size=cfg["size"], width=w)
 
@@ -134,7 +152,7 @@ def main(argv: list[str] | None = None) -> None:
     ]
     crops = sum(len(p) for p in parts)
     model = build_model(a.kind)
-    loss_fn = kp2d_loss if a.kind == "kp2d" else kp3d_loss
+    loss_fn = kp3d_loss if a.kind == "kp3d" else kp2d_loss
     train(
         cfg["name"],
         model,

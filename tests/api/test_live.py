@@ -36,7 +36,7 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
     shutil.copytree(scenario.store, store)
     box_in, _ = detection_box()
     yolov8_detector(
-        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=80
+        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=240
     )
     proc = start_server(
         store,
