@@ -8,7 +8,13 @@ import pytest
 
 torch = pytest.importorskip("torch", reason="the networks need the [train] extra's torch")
 
-from training.nets import Detector, Keypoints2D, Keypoints3D  # noqa: E402
+from training.nets import (  # noqa: E402
+    Detector,
+    Keypoints2D,
+    Keypoints3D,
+    MobileDetector,
+    MobileKeypoints2D,
+)
 from training.train_detector import build_targets  # noqa: E402
 
 
@@ -76,3 +82,28 @@ def test_detector_targets_decode_back_to_the_boxes() -> None:
     assert np.allclose(
         [cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], [10, 12, 40, 30], atol=1e-3
     )
+
+
+def test_pretrained_backbone_models_export_with_dynamic_batch(tmp_path) -> None:
+    """The MobileNetV2 detector and 2D keypoint model (random weights: no weights package
+    needed) keep their contracts through ONNX, and frozen blocks stay in eval mode."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(2)
+    det = MobileDetector(width=16, pretrained=False)
+    kp2 = MobileKeypoints2D(size=64, width=16, pretrained=False)
+    for m in (det, kp2):
+        m.train()
+        assert not m.backbone.features[0].training  # frozen BatchNorms keep their statistics
+        assert m.backbone.features[-1].training or m.frozen >= len(m.backbone.features) - 1
+        m.eval()
+    x = rng.normal(size=(2, 3, 96, 128)).astype(np.float32)
+    _export(det, {"images": x}, ["output0"], tmp_path / "det.onnx")
+    out = ort.InferenceSession(str(tmp_path / "det.onnx")).run(None, {"images": x[:1]})[0]
+    assert out.shape == (1, 12, (96 // 8) * (128 // 8) + (96 // 16) * (128 // 16))
+    crops = rng.normal(size=(3, 3, 64, 64)).astype(np.float32)
+    _export(kp2, {"image": crops[:2]}, ["keypoints", "confidence"], tmp_path / "kp2.onnx")
+    kp, conf = ort.InferenceSession(str(tmp_path / "kp2.onnx")).run(None, {"image": crops})
+    with torch.no_grad():
+        ref_kp, _ = kp2(torch.from_numpy(crops))
+    assert kp.shape == (3, 8, 9, 2) and conf.shape == (3, 8, 9)
+    assert np.abs(kp - ref_kp.numpy()).max() < 1e-4
