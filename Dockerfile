@@ -10,6 +10,9 @@
 # container's CPU quota (--cpus / resources.limits.cpu): the service reads the cgroup itself.
 
 ARG PYTHON_IMAGE=python:3.11-slim
+# The runtime stage's base: the same image as a rule. Without a registry, deploy/image/base.sh
+# builds both from Debian packages, the runtime one without pip, venv, docs and apt's lists.
+ARG RUNTIME_IMAGE=python:3.11-slim
 
 # --- build: install the package and its runtime dependencies into a venv ---------------
 FROM ${PYTHON_IMAGE} AS build
@@ -22,12 +25,18 @@ WORKDIR /src
 # README* may be absent; pyproject.toml always matches, so the COPY never fails.
 COPY pyproject.toml README* ./
 COPY service ./service
-# Runtime dependencies only: no [test] / [train] extras, no torch.
-RUN pip install --no-cache-dir . \
-    && python -c "import service, cv2, onnxruntime, fastapi, uvicorn"
+# Runtime dependencies only: no [test] / [train] extras, no torch; then no pip or setuptools and
+# none of the dependencies' own test suites. Behind a TLS-inspecting proxy, pass its CA bundle as
+# the build secret "build-ca" (deploy/image/build.sh does): pip uses it, no layer keeps it.
+RUN --mount=type=secret,id=build-ca,target=/run/secrets/build-ca \
+    if [ -f /run/secrets/build-ca ]; then export PIP_CERT=/run/secrets/build-ca; fi \
+    && pip install --no-cache-dir . \
+    && pip uninstall --yes --quiet pip setuptools wheel \
+    && find /opt/venv -depth -type d -path "*/site-packages/*" -name tests -exec rm -rf {} + \
+    && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn"
 
 # --- runtime: the venv, the model store, an unprivileged user -------------------------
-FROM ${PYTHON_IMAGE} AS runtime
+FROM ${RUNTIME_IMAGE} AS runtime
 LABEL org.opencontainers.image.title="sextant" \
       org.opencontainers.image.description="HTTP service for 6D object pose estimation" \
       org.opencontainers.image.licenses="Apache-2.0"

@@ -9,7 +9,7 @@ PORT ?= 8080
 STORE ?= model_store
 LINT_DIRS := service training benchmarks tests
 
-.PHONY: run test test-fast lint format bench bench-geometry models soak clean
+.PHONY: run test test-fast lint format bench bench-geometry models soak import-objectron clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -62,6 +62,28 @@ models: | $(BIN)/python
 # a bounded soak at about 70% of saturation (default 10 minutes; SOAK_ARGS="--duration 60s")
 soak: $(VENV)/.installed-test
 	$(BIN)/python benchmarks/soak.py $(SOAK_ARGS)
+
+# fetch MediaPipe Objectron from npm (pinned), convert to ONNX, check against TFLite, and write
+# the objectron-* models, object set and pipelines into the store (needs npm; about a minute)
+import-objectron: | $(BIN)/python
+	$(BIN)/python -m pip install -q -e '.[import]'
+	$(BIN)/python -m training.import_objectron --store $(STORE)
+
+.PHONY: image image-test chromium
+
+# the container image, with podman or docker (installed with apt when missing and root); where
+# python:3.11-slim cannot be pulled, its base is bootstrapped from Debian packages
+# (docs/deployment.md, "Building the image")
+image:
+	bash deploy/image/build.sh
+
+# build the image, run it, wait for /readyz, POST the README's example and check the poses
+image-test:
+	bash deploy/image/test.sh
+
+# Debian's chromium + chromium-driver for the demo page's browser test (apt, when root)
+chromium:
+	bash deploy/ci/chromium.sh
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -49,6 +49,14 @@ paths:
                 timeout_ms:
                   type: integer
                   minimum: 1.0
+                boxes:
+                  type: string
+                  description: 'JSON list of detections to use instead of the detector''s: [{"bbox_xyxy":
+                    [x0, y0, x1, y1], "object": id or name}]'
+                size_m:
+                  type: number
+                  maximum: 100.0
+                  exclusiveMinimum: 0.0
               type: object
               required:
               - rgb
@@ -82,6 +90,12 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '408':
+          description: the body did not arrive within http.body_timeout_s
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '413':
           description: body or image too large
           content:
@@ -101,7 +115,8 @@ paths:
               schema:
                 $ref: '#/components/schemas/Problem'
         '503':
-          description: a queue is full or the models are still warming up (see Retry-After)
+          description: a queue or the decode budget is full, the models are still warming up, or the server
+            is stopping (see Retry-After)
           content:
             application/problem+json:
               schema:
@@ -154,6 +169,14 @@ paths:
                 timeout_ms:
                   type: integer
                   minimum: 1.0
+                boxes:
+                  type: string
+                  description: 'JSON list of detections to use instead of the detector''s: [{"bbox_xyxy":
+                    [x0, y0, x1, y1], "object": id or name}]'
+                size_m:
+                  type: number
+                  maximum: 100.0
+                  exclusiveMinimum: 0.0
               type: object
               required:
               - rgb
@@ -185,6 +208,12 @@ paths:
             application/problem+json:
               schema:
                 $ref: '#/components/schemas/Problem'
+        '408':
+          description: the body did not arrive within http.body_timeout_s
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
         '413':
           description: body or image too large
           content:
@@ -201,7 +230,8 @@ paths:
           description: validation failed
           content: *id001
         '503':
-          description: a queue is full or the models are still warming up (see Retry-After)
+          description: a queue or the decode budget is full, the models are still warming up, or the server
+            is stopping (see Retry-After)
           content:
             application/problem+json:
               schema:
@@ -306,6 +336,636 @@ paths:
         '401':
           description: missing or wrong API key (when keys are configured)
           content: *id001
+  /v2:
+    get:
+      tags:
+      - kserve-v2
+      summary: Server metadata
+      operationId: server_metadata_v2_get
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ServerMetadata'
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/health/live:
+    get:
+      tags:
+      - kserve-v2
+      summary: Liveness (200)
+      operationId: live_v2_health_live_get
+      responses:
+        '200':
+          description: live (no body)
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/health/ready:
+    get:
+      tags:
+      - kserve-v2
+      summary: 'Readiness: every model loaded and warmed up'
+      operationId: ready_v2_health_ready_get
+      responses:
+        '200':
+          description: ready (no body)
+        '400':
+          description: not ready (no body)
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}:
+    get:
+      tags:
+      - kserve-v2
+      summary: 'Model metadata: versions, platform, input and output tensors'
+      operationId: model_metadata_latest_v2_models__name__get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelMetadata'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/versions/{version}:
+    get:
+      tags:
+      - kserve-v2
+      summary: 'Model metadata: versions, platform, input and output tensors'
+      operationId: model_metadata_v2_models__name__versions__version__get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      - name: version
+        in: path
+        required: true
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Version
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelMetadata'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/ready:
+    get:
+      tags:
+      - kserve-v2
+      summary: Model readiness
+      operationId: model_ready_latest_v2_models__name__ready_get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      responses:
+        '200':
+          description: ready (no body)
+        '400':
+          description: not ready (no body)
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/versions/{version}/ready:
+    get:
+      tags:
+      - kserve-v2
+      summary: Model readiness
+      operationId: model_ready_v2_models__name__versions__version__ready_get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      - name: version
+        in: path
+        required: true
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Version
+      responses:
+        '200':
+          description: ready (no body)
+        '400':
+          description: not ready (no body)
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/config:
+    get:
+      tags:
+      - kserve-v2
+      summary: 'Model configuration (Triton''s extension): batching and tensors'
+      operationId: model_config_latest_v2_models__name__config_get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelConfig'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/versions/{version}/config:
+    get:
+      tags:
+      - kserve-v2
+      summary: 'Model configuration (Triton''s extension): batching and tensors'
+      operationId: model_config_v2_models__name__versions__version__config_get
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      - name: version
+        in: path
+        required: true
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Version
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ModelConfig'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+  /v2/models/{name}/infer:
+    post:
+      tags:
+      - kserve-v2
+      summary: Run the model on input tensors (batched with the pose pipelines' calls)
+      operationId: infer_latest_v2_models__name__infer_post
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      responses:
+        '200':
+          description: 'the outputs: JSON, or with binary outputs the JSON header then their bytes'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/InferResponse'
+            application/octet-stream: {}
+        '400':
+          description: a tensor that does not fit the model, a body that is not an inference request
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '500':
+          description: the model failed
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '503':
+          description: a queue is full or the models are still warming up (see Retry-After)
+          headers:
+            Retry-After:
+              description: seconds
+              schema:
+                type: string
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '504':
+          description: deadline exceeded
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+      requestBody:
+        required: true
+        description: An inference request. With the binary tensor extension, the body is the JSON header
+          (its length in the Inference-Header-Content-Length header) followed by the raw tensors.
+        content:
+          application/json:
+            schema:
+              additionalProperties: false
+              properties:
+                id:
+                  anyOf:
+                  - type: string
+                  - type: 'null'
+                  title: Id
+                parameters:
+                  anyOf:
+                  - additionalProperties:
+                      anyOf:
+                      - type: string
+                      - type: integer
+                      - type: number
+                      - type: boolean
+                    type: object
+                  - type: 'null'
+                  description: 'binary_data_output: the default of every output''s binary_data; timeout:
+                    the request''s deadline in microseconds'
+                  title: Parameters
+                inputs:
+                  items:
+                    additionalProperties: false
+                    properties:
+                      name:
+                        title: Name
+                        type: string
+                      shape:
+                        description: 'axis 0: the batch, up to the model''s max_batch_size'
+                        items:
+                          type: integer
+                        title: Shape
+                        type: array
+                      datatype:
+                        title: Datatype
+                        type: string
+                      parameters:
+                        anyOf:
+                        - additionalProperties:
+                            anyOf:
+                            - type: string
+                            - type: integer
+                            - type: number
+                            - type: boolean
+                          type: object
+                        - type: 'null'
+                        description: 'binary_data_size: the tensor''s bytes follow the JSON header instead
+                          of data'
+                        title: Parameters
+                      data:
+                        anyOf:
+                        - items: {}
+                          type: array
+                        - type: 'null'
+                        description: row-major, flat or nested
+                        title: Data
+                    required:
+                    - name
+                    - shape
+                    - datatype
+                    title: RequestInput
+                    type: object
+                  minItems: 1
+                  title: Inputs
+                  type: array
+                outputs:
+                  anyOf:
+                  - items:
+                      additionalProperties: false
+                      properties:
+                        name:
+                          title: Name
+                          type: string
+                        parameters:
+                          anyOf:
+                          - additionalProperties:
+                              anyOf:
+                              - type: string
+                              - type: integer
+                              - type: number
+                              - type: boolean
+                            type: object
+                          - type: 'null'
+                          description: 'binary_data: true returns the tensor as raw bytes'
+                          title: Parameters
+                      required:
+                      - name
+                      title: RequestOutput
+                      type: object
+                    type: array
+                  - type: 'null'
+                  description: 'the outputs to return (default: all)'
+                  title: Outputs
+              required:
+              - inputs
+              title: InferRequest
+              type: object
+  /v2/models/{name}/versions/{version}/infer:
+    post:
+      tags:
+      - kserve-v2
+      summary: Run the model on input tensors (batched with the pose pipelines' calls)
+      operationId: infer_v2_models__name__versions__version__infer_post
+      parameters:
+      - name: name
+        in: path
+        required: true
+        schema:
+          type: string
+          title: Name
+      - name: version
+        in: path
+        required: true
+        schema:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Version
+      responses:
+        '200':
+          description: 'the outputs: JSON, or with binary outputs the JSON header then their bytes'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/InferResponse'
+            application/octet-stream: {}
+        '400':
+          description: a tensor that does not fit the model, a body that is not an inference request
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '404':
+          description: no model or version of that name
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '500':
+          description: the model failed
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '503':
+          description: a queue is full or the models are still warming up (see Retry-After)
+          headers:
+            Retry-After:
+              description: seconds
+              schema:
+                type: string
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '504':
+          description: deadline exceeded
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
+      requestBody:
+        required: true
+        description: An inference request. With the binary tensor extension, the body is the JSON header
+          (its length in the Inference-Header-Content-Length header) followed by the raw tensors.
+        content:
+          application/json:
+            schema:
+              additionalProperties: false
+              properties:
+                id:
+                  anyOf:
+                  - type: string
+                  - type: 'null'
+                  title: Id
+                parameters:
+                  anyOf:
+                  - additionalProperties:
+                      anyOf:
+                      - type: string
+                      - type: integer
+                      - type: number
+                      - type: boolean
+                    type: object
+                  - type: 'null'
+                  description: 'binary_data_output: the default of every output''s binary_data; timeout:
+                    the request''s deadline in microseconds'
+                  title: Parameters
+                inputs:
+                  items:
+                    additionalProperties: false
+                    properties:
+                      name:
+                        title: Name
+                        type: string
+                      shape:
+                        description: 'axis 0: the batch, up to the model''s max_batch_size'
+                        items:
+                          type: integer
+                        title: Shape
+                        type: array
+                      datatype:
+                        title: Datatype
+                        type: string
+                      parameters:
+                        anyOf:
+                        - additionalProperties:
+                            anyOf:
+                            - type: string
+                            - type: integer
+                            - type: number
+                            - type: boolean
+                          type: object
+                        - type: 'null'
+                        description: 'binary_data_size: the tensor''s bytes follow the JSON header instead
+                          of data'
+                        title: Parameters
+                      data:
+                        anyOf:
+                        - items: {}
+                          type: array
+                        - type: 'null'
+                        description: row-major, flat or nested
+                        title: Data
+                    required:
+                    - name
+                    - shape
+                    - datatype
+                    title: RequestInput
+                    type: object
+                  minItems: 1
+                  title: Inputs
+                  type: array
+                outputs:
+                  anyOf:
+                  - items:
+                      additionalProperties: false
+                      properties:
+                        name:
+                          title: Name
+                          type: string
+                        parameters:
+                          anyOf:
+                          - additionalProperties:
+                              anyOf:
+                              - type: string
+                              - type: integer
+                              - type: number
+                              - type: boolean
+                            type: object
+                          - type: 'null'
+                          description: 'binary_data: true returns the tensor as raw bytes'
+                          title: Parameters
+                      required:
+                      - name
+                      title: RequestOutput
+                      type: object
+                    type: array
+                  - type: 'null'
+                  description: 'the outputs to return (default: all)'
+                  title: Outputs
+              required:
+              - inputs
+              title: InferRequest
+              type: object
+  /v2/repository/index:
+    post:
+      tags:
+      - kserve-v2
+      summary: The store's models and their state (Triton's repository extension)
+      operationId: repository_index_v2_repository_index_post
+      requestBody:
+        content:
+          application/json:
+            schema:
+              anyOf:
+              - $ref: '#/components/schemas/RepositoryIndexRequest'
+              - type: 'null'
+              title: Body
+      responses:
+        '200':
+          description: Successful Response
+          content:
+            application/json:
+              schema:
+                items:
+                  $ref: '#/components/schemas/RepositoryModel'
+                type: array
+                title: Response Repository Index V2 Repository Index Post
+        '400':
+          description: a body that is not an index request
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/V2Error'
+        '422':
+          description: validation failed
+          content: *id001
+        '401':
+          description: missing or wrong API key (when keys are configured)
+          content: *id001
 components:
   schemas:
     BatchOut:
@@ -342,6 +1002,40 @@ components:
       - max_delay_ms
       - queue_size
       title: BatchingOut
+    ConfigTensor:
+      properties:
+        name:
+          type: string
+          title: Name
+        data_type:
+          type: string
+          title: Data Type
+          description: TYPE_FP32, ...
+        dims:
+          items:
+            type: integer
+          type: array
+          title: Dims
+          description: without the batch axis
+      type: object
+      required:
+      - name
+      - data_type
+      - dims
+      title: ConfigTensor
+    DynamicBatching:
+      properties:
+        max_queue_delay_microseconds:
+          type: integer
+          title: Max Queue Delay Microseconds
+        max_queue_size:
+          type: integer
+          title: Max Queue Size
+      type: object
+      required:
+      - max_queue_delay_microseconds
+      - max_queue_size
+      title: DynamicBatching
     Health:
       properties:
         status:
@@ -364,6 +1058,98 @@ components:
       - width
       - height
       title: ImageInfo
+    InferResponse:
+      properties:
+        model_name:
+          type: string
+          title: Model Name
+        model_version:
+          type: string
+          title: Model Version
+        id:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Id
+        outputs:
+          items:
+            $ref: '#/components/schemas/ResponseOutput'
+          type: array
+          title: Outputs
+      type: object
+      required:
+      - model_name
+      - model_version
+      - outputs
+      title: InferResponse
+    ModelConfig:
+      properties:
+        name:
+          type: string
+          title: Name
+        platform:
+          type: string
+          title: Platform
+        backend:
+          type: string
+          title: Backend
+        max_batch_size:
+          type: integer
+          title: Max Batch Size
+        input:
+          items:
+            $ref: '#/components/schemas/ConfigTensor'
+          type: array
+          title: Input
+        output:
+          items:
+            $ref: '#/components/schemas/ConfigTensor'
+          type: array
+          title: Output
+        dynamic_batching:
+          $ref: '#/components/schemas/DynamicBatching'
+      type: object
+      required:
+      - name
+      - platform
+      - backend
+      - max_batch_size
+      - input
+      - output
+      - dynamic_batching
+      title: ModelConfig
+      description: The subset of Triton's model configuration that describes a store model.
+    ModelMetadata:
+      properties:
+        name:
+          type: string
+          title: Name
+        versions:
+          items:
+            type: string
+          type: array
+          title: Versions
+        platform:
+          type: string
+          title: Platform
+        inputs:
+          items:
+            $ref: '#/components/schemas/TensorMetadata'
+          type: array
+          title: Inputs
+        outputs:
+          items:
+            $ref: '#/components/schemas/TensorMetadata'
+          type: array
+          title: Outputs
+      type: object
+      required:
+      - name
+      - versions
+      - platform
+      - inputs
+      - outputs
+      title: ModelMetadata
     ModelOut:
       properties:
         name:
@@ -441,6 +1227,20 @@ components:
           - type: 'null'
           title: Max Instances
           description: 'poses kept per image for this object (null: no limit)'
+        scale_axis:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Scale Axis
+          description: 'category-level objects: the box side (x, y or z) whose length sets the scale (request
+            size_m); null for an object known exactly'
+        default_size_m:
+          anyOf:
+          - type: number
+          - type: 'null'
+          title: Default Size M
+          description: 'category-level objects: the size along scale_axis assumed without size_m or depth,
+            metres'
       type: object
       required:
       - id
@@ -480,6 +1280,16 @@ components:
             $ref: '#/components/schemas/ObjectOut'
           type: array
           title: Objects
+        source:
+          type: string
+          title: Source
+          description: where the models come from
+          default: ''
+        licence:
+          type: string
+          title: Licence
+          description: the models' licence
+          default: ''
       type: object
       required:
       - name
@@ -534,6 +1344,7 @@ components:
         detection_score:
           type: number
           title: Detection Score
+          description: the detector's score; 1 for a box of the request
         bbox_xyxy:
           items:
             type: number
@@ -623,6 +1434,93 @@ components:
       - timings_ms
       - batch
       title: PoseResponse
+    RepositoryIndexRequest:
+      properties:
+        ready:
+          type: boolean
+          title: Ready
+          description: list only the models that are ready
+          default: false
+      additionalProperties: false
+      type: object
+      title: RepositoryIndexRequest
+    RepositoryModel:
+      properties:
+        name:
+          type: string
+          title: Name
+        version:
+          type: string
+          title: Version
+        state:
+          type: string
+          title: State
+          description: READY or UNAVAILABLE
+        reason:
+          type: string
+          title: Reason
+          default: ''
+      type: object
+      required:
+      - name
+      - version
+      - state
+      title: RepositoryModel
+    ResponseOutput:
+      properties:
+        name:
+          type: string
+          title: Name
+        shape:
+          items:
+            type: integer
+          type: array
+          title: Shape
+        datatype:
+          type: string
+          title: Datatype
+        parameters:
+          anyOf:
+          - additionalProperties:
+              anyOf:
+              - type: string
+              - type: integer
+              - type: number
+              - type: boolean
+            type: object
+          - type: 'null'
+          title: Parameters
+        data:
+          anyOf:
+          - items: {}
+            type: array
+          - type: 'null'
+          title: Data
+      type: object
+      required:
+      - name
+      - shape
+      - datatype
+      title: ResponseOutput
+    ServerMetadata:
+      properties:
+        name:
+          type: string
+          title: Name
+        version:
+          type: string
+          title: Version
+        extensions:
+          items:
+            type: string
+          type: array
+          title: Extensions
+      type: object
+      required:
+      - name
+      - version
+      - extensions
+      title: ServerMetadata
     SolverOut:
       properties:
         method:
@@ -650,6 +1548,27 @@ components:
       - inliers
       - refined
       title: SolverOut
+    TensorMetadata:
+      properties:
+        name:
+          type: string
+          title: Name
+        datatype:
+          type: string
+          title: Datatype
+          description: FP32, FP16, INT64, INT32 or UINT8
+        shape:
+          items:
+            type: integer
+          type: array
+          title: Shape
+          description: '-1: any size (axis 0 is the batch axis)'
+      type: object
+      required:
+      - name
+      - datatype
+      - shape
+      title: TensorMetadata
     TensorOut:
       properties:
         name:
@@ -712,6 +1631,41 @@ components:
       type: object
       title: Timings
       description: Server-side time per stage of one request, milliseconds.
+    V2Error:
+      properties:
+        error:
+          type: string
+          title: Error
+      type: object
+      required:
+      - error
+      title: V2Error
+      description: 'The protocol''s error body (every non-200 answer of a ``/v2`` route but the health
+
+        checks, which answer with the status only).'
+    BoxIn:
+      additionalProperties: false
+      description: 'A detection given by the caller: the pose stage runs on it instead of the detector''s.'
+      properties:
+        bbox_xyxy:
+          description: x0, y0, x1, y1 in image pixels, inside the image
+          items:
+            type: number
+          maxItems: 4
+          minItems: 4
+          title: Bbox Xyxy
+          type: array
+        object:
+          anyOf:
+          - type: integer
+          - type: string
+          description: object id or name of the pipeline's object set
+          title: Object
+      required:
+      - bbox_xyxy
+      - object
+      title: BoxIn
+      type: object
     CameraIn:
       additionalProperties: false
       properties:
@@ -807,6 +1761,26 @@ components:
           default: null
           description: deadline for this request
           title: Timeout Ms
+        boxes:
+          anyOf:
+          - items:
+              $ref: '#/components/schemas/BoxIn'
+            type: array
+          - type: 'null'
+          default: null
+          description: detections to estimate poses for, instead of the detector's (at most max_detections);
+            their poses have detection_score 1
+          title: Boxes
+        size_m:
+          anyOf:
+          - exclusiveMinimum: 0
+            maximum: 100
+            type: number
+          - type: 'null'
+          default: null
+          description: 'category-level objects: the object''s size along its scale axis (the height for
+            the bundled categories), metres; the translation assumes it'
+          title: Size M
         rgb_url:
           anyOf:
           - type: string

@@ -19,6 +19,7 @@ def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.api.app import create_app
+    from service.api.connections import guarded_protocol
     from service.logs import configure_logging
     from service.settings import load_settings
 
@@ -52,7 +53,10 @@ def _serve(args: argparse.Namespace) -> int:
         log_config=None,
         access_log=False,
         timeout_graceful_shutdown=math.ceil(settings.shutdown_grace_s),
-        limit_concurrency=None,
+        # the connection guards (header, body and keep-alive timeouts, the connection cap)
+        http=guarded_protocol(settings.http, app.state.metrics),
+        timeout_keep_alive=math.ceil(settings.http.keep_alive_timeout_s),
+        limit_concurrency=None,  # the protocol's cap, which makes room before refusing
     )
     # uvicorn drains on SIGTERM/SIGINT, then re-raises the signal to the handler it found;
     # a no-op handler there makes a drained shutdown exit 0

@@ -1,7 +1,8 @@
 """The running service's model side: the store, one batching worker per model, the pipelines.
 
 Built once at start-up from the settings and passed to the API; ``start`` warms every model at
-each batch size it will be called with, after which ``ready`` is true.
+each batch size it will be called with, after which ``ready`` is true. Construction refuses
+settings that cannot work together (:func:`check_settings`) with a ``SettingsError``.
 """
 
 from __future__ import annotations
@@ -12,8 +13,11 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from service.batching.tensors import WithTensorRows
 from service.batching.worker import BatchObserver, BatchWorker
-from service.errors import UnknownPipeline
+from service.errors import SettingsError, UnknownPipeline, echo
+from service.io.images import DEPTH_BYTES_PER_PIXEL, RGB_BYTES_PER_PIXEL
+from service.io.memory import DecodeBudget
 from service.pipeline.models import DetectorBatch, PoseBatch, batch_function
 from service.pipeline.runner import PosePipeline
 from service.settings import Settings
@@ -52,6 +56,34 @@ def batch_config(model: LoadedModel, settings: Settings) -> BatchConfig:
     return BatchConfig(**cfg)
 
 
+# the largest frame: an RGB image and a float64 .npy depth map of limits.max_pixels each
+_MAX_FRAME_BYTES_PER_PIXEL = RGB_BYTES_PER_PIXEL + DEPTH_BYTES_PER_PIXEL + 8
+
+
+def check_settings(settings: Settings, store: Store, batch_configs: dict[str, BatchConfig]) -> None:
+    """Refuse limits that cannot work together (``SettingsError`` listing every conflict)."""
+    found = settings.conflicts()
+    lim = settings.limits
+    for name, p in sorted(store.pipelines.items()):
+        queue = batch_configs[p.pose_model].queue_size
+        if queue < lim.max_detections:
+            found.append(
+                f"pipeline {name!r}: the queue of pose model {p.pose_model!r} holds {queue} "
+                f"crops, fewer than limits.max_detections ({lim.max_detections}) that one "
+                "request may send; such a request would be told to retry forever (raise "
+                "batching.queue_size or lower limits.max_detections)"
+            )
+    frame = lim.max_pixels * _MAX_FRAME_BYTES_PER_PIXEL
+    if frame > lim.max_decoded_bytes:
+        found.append(
+            f"limits.max_decoded_bytes ({lim.max_decoded_bytes}) is below what one frame of "
+            f"limits.max_pixels ({lim.max_pixels}) takes to decode ({frame} bytes: "
+            f"{_MAX_FRAME_BYTES_PER_PIXEL} per pixel, colour and depth)"
+        )
+    if found:
+        raise SettingsError("settings that cannot work together: " + "; ".join(found))
+
+
 class Runtime:
     def __init__(
         self,
@@ -69,16 +101,17 @@ class Runtime:
             settings.store, factory, default_pipeline=settings.default_pipeline
         )
         self.workers: dict[str, BatchWorker[Any, Any]] = {}
-        self.batch_configs: dict[str, BatchConfig] = {}
+        self.batch_configs = {n: batch_config(m, settings) for n, m in self.store.models.items()}
+        check_settings(settings, self.store, self.batch_configs)
+        self.decode_budget = DecodeBudget(settings.limits.max_decoded_bytes)
         self._batchers: dict[str, DetectorBatch | PoseBatch] = {}
         for name, model in self.store.models.items():
-            cfg = batch_config(model, settings)
+            cfg = self.batch_configs[name]
             batcher = batch_function(model)
             self._batchers[name] = batcher
-            self.batch_configs[name] = cfg
             self.workers[name] = BatchWorker(
                 name,
-                batcher,
+                WithTensorRows(batcher, model.session, name),  # v2 infer rows join the batches
                 max_batch_size=cfg.max_batch_size,
                 max_delay_ms=cfg.max_delay_ms,
                 queue_size=cfg.queue_size,
@@ -104,7 +137,7 @@ class Runtime:
         p = self.pipelines.get(key)
         if p is None:
             raise UnknownPipeline(
-                f"no pipeline {key!r}; available: {', '.join(sorted(self.pipelines))}",
+                f"no pipeline {echo(key)}; available: {', '.join(sorted(self.pipelines))}",
                 field="pipeline",
             )
         return p

@@ -37,10 +37,27 @@ class BatchingSettings(BaseModel):
 class LimitSettings(BaseModel):
     max_request_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
     max_pixels: int = Field(default=4096 * 4096, ge=1)
+    # decoded images of all requests in flight together (admission by the image headers)
+    max_decoded_bytes: int = Field(default=1024 * 1024 * 1024, ge=1024 * 1024)
     max_detections: int = Field(default=50, ge=1)
     default_timeout_ms: int = Field(default=10_000, ge=1)
     max_timeout_ms: int = Field(default=60_000, ge=1)
     model_call_timeout_ms: int = Field(default=30_000, ge=1)
+
+
+class HttpSettings(BaseModel):
+    """The server's guards against slow and idle clients (``service/api/connections.py``)."""
+
+    # from a new connection (or the end of the keep-alive wait) to the end of the headers
+    header_timeout_s: float = Field(default=10.0, gt=0)
+    # from the end of the headers to the end of the body
+    body_timeout_s: float = Field(default=30.0, gt=0)
+    # an idle connection between two requests
+    keep_alive_timeout_s: float = Field(default=5.0, gt=0)
+    # the request line and headers together
+    max_header_bytes: int = Field(default=32 * 1024, ge=1024)
+    # open connections; past it the longest-waiting one without a request is closed
+    max_connections: int = Field(default=512, ge=1)
 
 
 class FetchSettings(BaseModel):
@@ -60,6 +77,8 @@ class FetchSettings(BaseModel):
     max_redirects: int = Field(default=3, ge=0)
     allow_hosts: list[str] = Field(default_factory=list)
     allow_networks: list[str] = Field(default_factory=list)
+    # the ports an address allowed only by allow_hosts / allow_networks may be fetched on
+    allow_ports: list[int] = Field(default_factory=lambda: [80, 443])
 
 
 class AuthSettings(BaseModel):
@@ -77,6 +96,24 @@ class AuthSettings(BaseModel):
         return keys
 
 
+class DemoCamera(BaseModel):
+    """Intrinsics the demo page starts with (the bundled examples', examples/camera.json)."""
+
+    fx: float = Field(default=572.4114, gt=0)
+    fy: float = Field(default=573.57043, gt=0)
+    cx: float = 325.2611
+    cy: float = 242.04899
+    depth_scale: float = Field(default=1.0, gt=0)
+
+
+class DemoSettings(BaseModel):
+    """The browser demo at ``/demo`` (``service/api/demo.py``); its API calls need a key
+    whenever keys are configured."""
+
+    enabled: bool = True
+    camera: DemoCamera = Field(default_factory=DemoCamera)
+
+
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(
         env_prefix="SEXTANT_", env_nested_delimiter="__", extra="forbid"
@@ -92,8 +129,38 @@ class Settings(BaseSettings):
     onnx: OnnxSettings = Field(default_factory=OnnxSettings)
     batching: BatchingSettings = Field(default_factory=BatchingSettings)
     limits: LimitSettings = Field(default_factory=LimitSettings)
+    http: HttpSettings = Field(default_factory=HttpSettings)
     fetch: FetchSettings = Field(default_factory=FetchSettings)
     auth: AuthSettings = Field(default_factory=AuthSettings)
+    demo: DemoSettings = Field(default_factory=DemoSettings)
+
+    def conflicts(self) -> list[str]:
+        """Limits that cannot work together, each as a sentence (the runtime refuses to start
+        on any; it adds those that depend on the store)."""
+        lim, fetch, http = self.limits, self.fetch, self.http
+        found = []
+        if lim.default_timeout_ms > lim.max_timeout_ms:
+            found.append(
+                f"limits.default_timeout_ms ({lim.default_timeout_ms}) is over "
+                f"limits.max_timeout_ms ({lim.max_timeout_ms}): every request without "
+                "timeout_ms would be refused"
+            )
+        if http.body_timeout_s * 1000.0 > lim.max_timeout_ms:
+            found.append(
+                f"http.body_timeout_s ({http.body_timeout_s:g}) is longer than "
+                f"limits.max_timeout_ms ({lim.max_timeout_ms}): a body that slow would always "
+                "miss its deadline"
+            )
+        for name in ("connect_timeout_s", "read_timeout_s"):
+            if getattr(fetch, name) > fetch.total_timeout_s:
+                found.append(
+                    f"fetch.{name} ({getattr(fetch, name):g}) is longer than "
+                    f"fetch.total_timeout_s ({fetch.total_timeout_s:g})"
+                )
+        bad_ports = [p for p in fetch.allow_ports if not 1 <= p <= 65535]
+        if bad_ports:
+            found.append(f"fetch.allow_ports holds {bad_ports}, not TCP ports (1..65535)")
+        return found
 
 
 def _read_config_file(path: Path) -> dict[str, Any]:

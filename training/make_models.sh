@@ -15,7 +15,7 @@
 #                                                             -- the domain-shift test split
 # Rounds (each a wall-time budget with a cosine learning rate over it; one torch thread each):
 #   detector r4   train_dense, lr 1e-3, 75 min    (pretrained MobileNetV2, 384x512 input)
-#   detector r5   train_dense + train_photo, lr 5e-4, 45 min
+#   detector r5   train_dense + train_photo, lr 5e-4, 35 min
 #   kp2d r4       train_dense + train_photo, lr 1e-3, 95 min (pretrained, 128 px crops)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
@@ -79,7 +79,7 @@ round() {  # model round minutes lr splits... ; the trainer resumes from the las
   touch "$W/lmo-$model.$r.done"
 }
 # the detector's two rounds and the keypoint model's one run side by side (one core each)
-{ round detector r4 75 1e-3 train_dense && round detector r5 45 5e-4 train_dense train_photo; } &
+{ round detector r4 75 1e-3 train_dense && round detector r5 35 5e-4 train_dense train_photo; } &
 round kp2d r4 95 1e-3 train_dense train_photo &
 wait
 

@@ -77,7 +77,7 @@ ROUNDS = {
         "round 4 `python -m training.train_detector --arch mobilenetv2 --data training/data/"
         "lmo_v2 --split train_dense --batch 8 --lr 1e-3 --epochs 1000 --max-minutes 75 "
         "--anneal-minutes 74 --threads 1 --resume`; round 5 the same on `--split train_dense "
-        "--split train_photo` with `--lr 5e-4 --max-minutes 45 --anneal-minutes 44`"
+        "--split train_photo` with `--lr 5e-4 --max-minutes 35 --anneal-minutes 34`"
     ),
     "lmo-kp2d": (
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "

@@ -15,11 +15,13 @@ from fastapi.openapi.utils import get_openapi
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service import __version__
+from service.api import demo, kserve
 from service.api.metrics import ServiceMetrics
 from service.api.middleware import (
     OPEN_PATHS,
     ApiKeyMiddleware,
     BodyLimitMiddleware,
+    LastResortMiddleware,
     MetricsMiddleware,
     RequestIdMiddleware,
 )
@@ -53,6 +55,8 @@ def _new_app(lifespan: Any = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.include_router(router)
+    app.include_router(kserve.router)  # /v2: the Open Inference Protocol
+    app.include_router(demo.router)  # /demo: the browser demo page
 
     def custom_openapi() -> dict[str, Any]:
         if app.openapi_schema:
@@ -152,8 +156,14 @@ def create_app(
             allow_methods=["GET", "POST"],
             allow_headers=["Authorization", "X-API-Key", "Content-Type", "X-Request-ID"],
         )
-    # the last added is the outermost: ids first, then metrics see every status, 413s included
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.limits.max_request_bytes)
+    # the last added is the outermost: ids first, then metrics see every status (413s and
+    # the last-resort 500s and 503s included)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.limits.max_request_bytes,
+        timeout_s=settings.http.body_timeout_s,
+    )
+    app.add_middleware(LastResortMiddleware)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     app.add_middleware(RequestIdMiddleware)
 

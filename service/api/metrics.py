@@ -11,7 +11,11 @@ BATCH_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128)
 
 
 class ServiceMetrics:
-    """Also the batching workers' ``BatchObserver``."""
+    """Also the batching workers' ``BatchObserver``.
+
+    ``sextant_requests`` counts a request whose client went away before the answer as status
+    499 (never sent), apart from the 504s of requests that ran out of time.
+    """
 
     def __init__(self) -> None:
         self.registry = CollectorRegistry()
@@ -61,6 +65,13 @@ class ServiceMetrics:
         )
         self.in_flight = Gauge(
             "sextant_requests_in_flight", "HTTP requests being served now", registry=r
+        )
+        self.connections_closed = Counter(
+            "sextant_connections_closed",
+            "connections the server closed on a client: header_timeout, body_timeout, "
+            "headers_too_large, evicted (to make room), refused (no room)",
+            ["reason"],
+            registry=r,
         )
         self.poses = Counter(
             "sextant_poses", "poses returned, by pipeline", ["pipeline"], registry=r

@@ -1,7 +1,9 @@
-"""Pure ASGI middleware: request ids, the body-size cap (enforced while reading), API keys."""
+"""Pure ASGI middleware: request ids, metrics, the last-resort answer, the body's size cap and
+read timeout (enforced while reading), API keys."""
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import logging
 import re
@@ -11,7 +13,7 @@ from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
 from service.api.problems import problem_for
-from service.errors import PayloadTooLarge, Unauthorized
+from service.errors import PayloadTooLarge, RequestTimeout, ShuttingDown, Unauthorized
 from service.logs import request_id_var
 
 Scope = MutableMapping[str, Any]
@@ -23,7 +25,7 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 access_log = logging.getLogger("sextant.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
-OPEN_PATHS = frozenset({"/healthz", "/readyz"})
+OPEN_PATHS = frozenset({"/healthz", "/readyz", "/", "/demo"})  # "/demo": its calls need a key
 
 
 def _header(scope: Scope, name: bytes) -> str | None:
@@ -103,22 +105,55 @@ class RequestIdMiddleware:
 
         try:
             await self.app(scope, receive, send_with_id)
-        except Exception as exc:
-            if started:
-                raise
-            # answered here rather than by Starlette's outer error middleware, so that the
-            # 500 carries the request id like every other response
-            await problem_for(exc)(scope, receive, send_with_id)
         finally:
             request_id_var.reset(token)
 
 
-class BodyLimitMiddleware:
-    """413 from the Content-Length header, or as soon as the streamed body passes the cap."""
+class LastResortMiddleware:
+    """Answers, as a problem document, what nothing inside answered: an unhandled exception
+    (500) and a request still running when the shutdown grace ends (uvicorn cancels it; 503
+    with ``Retry-After`` instead of uvicorn's plain-text 500).
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    It sits inside the request-id and metrics middleware, so that these answers carry the
+    request id and are counted with their status like every other response.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def send_observed(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, send_observed)
+        except asyncio.CancelledError:
+            if not started:
+                stopping = ShuttingDown("the server stopped before the request finished")
+                await problem_for(stopping)(scope, receive, send)
+            raise  # still cancelled: the answer is written, the task ends as it was told
+        except Exception as exc:
+            if started:
+                raise
+            await problem_for(exc)(scope, receive, send)
+
+
+class BodyLimitMiddleware:
+    """413 from the Content-Length header, or as soon as the streamed body passes the cap;
+    408 when the body has not arrived ``timeout_s`` after the headers."""
+
+    def __init__(self, app: ASGIApp, max_bytes: int, timeout_s: float | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.timeout_s = timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -129,12 +164,27 @@ class BodyLimitMiddleware:
             await self._reject(scope, receive, send)
             return
         seen = 0
+        complete = False
+        loop = asyncio.get_running_loop()
+        read_by = None if self.timeout_s is None else loop.time() + self.timeout_s
 
         async def counted() -> Message:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, complete
+            if complete or read_by is None:  # after the body: the wait for a disconnect
+                message = await receive()
+            else:
+                try:
+                    async with asyncio.timeout_at(read_by):
+                        message = await receive()
+                except TimeoutError:
+                    raise RequestTimeout(
+                        f"the request body did not arrive within {self.timeout_s:g} s "
+                        "of its headers",
+                        field="body",
+                    ) from None
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
+                complete = not message.get("more_body", False)
                 if seen > self.max_bytes:
                     raise PayloadTooLarge(
                         f"the request body is over the {self.max_bytes}-byte limit", field="body"

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import Callable, Coroutine
+from collections.abc import AsyncIterator, Callable, Coroutine
+from contextlib import asynccontextmanager
 from dataclasses import asdict, dataclass
 from typing import Any, TypeVar
 
@@ -32,7 +33,8 @@ from service.api.schemas import (
     TensorOut,
     Timings,
 )
-from service.errors import DeadlineExceeded, Overloaded, UnknownPipeline
+from service.errors import ClientDisconnected, Overloaded, UnknownPipeline, echo
+from service.io.images import decoded_bytes
 from service.pipeline.query import BuiltQuery, build_query
 from service.pipeline.runner import PipelineResult, PoseEstimate, PosePipeline
 from service.runtime import Runtime
@@ -52,10 +54,12 @@ _POSE_ERRORS: dict[int | str, dict[str, Any]] = {
         400: "unreadable image, bad camera, depth of another size, refused URL",
         401: "missing or wrong API key (when keys are configured)",
         404: "unknown pipeline",
+        408: "the body did not arrive within http.body_timeout_s",
         413: "body or image too large",
         415: "unsupported media type",
         422: "validation failed",
-        503: "a queue is full or the models are still warming up (see Retry-After)",
+        503: "a queue or the decode budget is full, the models are still warming up, or the "
+        "server is stopping (see Retry-After)",
         504: "deadline exceeded",
     }.items()
 }
@@ -80,6 +84,12 @@ _MULTIPART_SCHEMA = {
         "max_detections": {"type": "integer", "minimum": 1},
         "refine": {"type": "string", "enum": ["none", "icp"]},
         "timeout_ms": {"type": "integer", "minimum": 1},
+        "boxes": {
+            "type": "string",
+            "description": "JSON list of detections to use instead of the detector's: "
+            '[{"bbox_xyxy": [x0, y0, x1, y1], "object": id or name}]',
+        },
+        "size_m": {"type": "number", "exclusiveMinimum": 0, "maximum": 100},
     },
 }
 _POSE_BODY = {
@@ -105,19 +115,21 @@ async def _until_disconnect(request: Request) -> None:
 
 
 async def _unless_disconnected(request: Request, work: Coroutine[Any, Any, T]) -> T:
-    """Run ``work``; if the client goes away first, cancel it so its queued items are dropped."""
+    """Run ``work``; if the client goes away first, cancel it so its queued items are dropped
+    (``ClientDisconnected``: a 499 in the metrics, logged at info)."""
     task = asyncio.ensure_future(work)
     watcher = asyncio.ensure_future(_until_disconnect(request))
     try:
         await asyncio.wait({task, watcher}, return_when=asyncio.FIRST_COMPLETED)
         if not task.done():
-            task.cancel()
-            # the cancelled task may still end with its own error; nobody waits for it
-            task.add_done_callback(lambda t: t.cancelled() or t.exception())
-            raise DeadlineExceeded("the client disconnected")
+            raise ClientDisconnected("the client went away before its poses were ready")
         return task.result()
     finally:
         watcher.cancel()
+        if not task.done():  # the client left, or this request was cancelled (shutdown)
+            task.cancel()
+            # the cancelled task may still end with its own error; nobody waits for it
+            task.add_done_callback(lambda t: t.cancelled() or t.exception())
 
 
 @dataclass(frozen=True)
@@ -129,31 +141,40 @@ class _Served:
     total_ms: float
 
 
-async def _run_pose(request: Request) -> _Served:
-    """Read the body, build the query, run the pipeline: the part both pose endpoints share."""
+@asynccontextmanager
+async def _run_pose(request: Request) -> AsyncIterator[_Served]:
+    """Read the body, build the query, run the pipeline: the part both pose endpoints share.
+
+    The decoded images are reserved against the runtime's decode budget (503 when it is full)
+    from before they are decoded until the endpoint has answered.
+    """
     rt = _runtime(request)
     if not rt.ready:
         raise Overloaded("the models are still warming up", retry_after_s=2)
     raw = await read_pose_request(request, rt.settings, request.app.state.fetcher)
     pipeline = rt.pipeline(raw.options.pipeline)
-    built = await asyncio.to_thread(
-        build_query,
-        raw.rgb,
-        raw.depth,
-        raw.camera,
-        raw.options,
-        limits=rt.settings.limits,
-        pipeline=pipeline,
-        arrived=request.state.started,
-    )
-    result = await _unless_disconnected(request, pipeline.estimate(built.query))
-    total_ms = (time.monotonic() - request.state.started) * 1000.0
-    metrics = request.app.state.metrics
-    stage_ms = {"fetch": raw.fetch_ms, "decode": built.decode_ms, **result.timings_ms}
-    for stage, ms in stage_ms.items():
-        metrics.stage_latency.labels(stage).observe(ms / 1000.0)
-    metrics.poses.labels(pipeline.name).inc(len(result.poses))
-    return _Served(built, pipeline, result, raw.fetch_ms, total_ms)
+    # the headers are parsed in a thread: a crafted JPEG makes even that take a while
+    limits = rt.settings.limits
+    cost = await asyncio.to_thread(decoded_bytes, raw.rgb, raw.depth, max_pixels=limits.max_pixels)
+    with rt.decode_budget.reserve(cost):
+        built = await asyncio.to_thread(
+            build_query,
+            raw.rgb,
+            raw.depth,
+            raw.camera,
+            raw.options,
+            limits=rt.settings.limits,
+            pipeline=pipeline,
+            arrived=request.state.started,
+        )
+        result = await _unless_disconnected(request, pipeline.estimate(built.query))
+        total_ms = (time.monotonic() - request.state.started) * 1000.0
+        metrics = request.app.state.metrics
+        stage_ms = {"fetch": raw.fetch_ms, "decode": built.decode_ms, **result.timings_ms}
+        for stage, ms in stage_ms.items():
+            metrics.stage_latency.labels(stage).observe(ms / 1000.0)
+        metrics.poses.labels(pipeline.name).inc(len(result.poses))
+        yield _Served(built, pipeline, result, raw.fetch_ms, total_ms)
 
 
 def _pose_route(path: str, summary: str, **kw: Any) -> Callable[[Any], Any]:
@@ -184,8 +205,8 @@ def _pose_out(p: PoseEstimate) -> PoseOut:
     responses=_POSE_ERRORS,
 )
 async def estimate_pose(request: Request) -> PoseResponse:
-    served = await _run_pose(request)
-    pipeline, result, rgb = served.pipeline, served.result, served.built.query.rgb
+    async with _run_pose(request) as served:
+        pipeline, result, rgb = served.pipeline, served.result, served.built.query.rgb
     return PoseResponse(
         request_id=request.state.request_id,
         pipeline=PipelineRef(
@@ -217,15 +238,15 @@ async def estimate_pose(request: Request) -> PoseResponse:
     response_class=Response,
 )
 async def render_pose(request: Request) -> Response:
-    served = await _run_pose(request)
-    q = served.built.query
-    sizes = {
-        o.id: min(o.box_mm["size_x"], o.box_mm["size_y"], o.box_mm["size_z"])
-        for o in served.pipeline.objects.objects.values()
-    }
-    png = await asyncio.to_thread(
-        lambda: encode_png(draw_poses(q.rgb, served.result.poses, q.K, sizes))
-    )
+    async with _run_pose(request) as served:
+        q = served.built.query
+        sizes = {
+            o.id: min(o.box_mm["size_x"], o.box_mm["size_y"], o.box_mm["size_z"])
+            for o in served.pipeline.objects.objects.values()
+        }
+        png = await asyncio.to_thread(
+            lambda: encode_png(draw_poses(q.rgb, served.result.poses, q.K, sizes))
+        )
     return Response(content=png, media_type="image/png")
 
 
@@ -258,6 +279,8 @@ def _pipeline_out(rt: Runtime, p: PosePipeline) -> PipelineOut:
         detector=_model_out(rt, p.detector),
         pose_model=_model_out(rt, p.pose_model),
         object_set=p.objects.name,
+        source=p.manifest.source,
+        licence=p.manifest.licence,
         objects=[
             ObjectOut(
                 id=o.id,
@@ -265,6 +288,12 @@ def _pipeline_out(rt: Runtime, p: PosePipeline) -> PipelineOut:
                 diameter_mm=o.diameter_mm,
                 symmetric=o.symmetric,
                 max_instances=p.max_instances.get(o.id),
+                scale_axis="xyz"[o.scale_axis] if o.scale_axis is not None else None,
+                default_size_m=(
+                    float(o.box_size_mm[o.scale_axis]) / 1000.0
+                    if o.scale_axis is not None
+                    else None
+                ),
             )
             for o in p.objects.objects.values()
             if o.id in p.pose_model.manifest.classes
@@ -297,7 +326,8 @@ async def get_model(request: Request, name: str) -> PipelineOut:
     rt = _runtime(request)
     if name not in rt.pipelines:
         raise UnknownPipeline(
-            f"no pipeline {name!r}; available: {', '.join(sorted(rt.pipelines))}", field="name"
+            f"no pipeline {echo(name)}; available: {', '.join(sorted(rt.pipelines))}",
+            field="name",
         )
     return _pipeline_out(rt, rt.pipelines[name])
 

@@ -10,7 +10,7 @@ Matrix3 = list[list[float]]
 
 
 class CameraIn(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)  # numbers as numbers, as in the form
     fx: float = Field(description="focal length x, pixels")
     fy: float = Field(description="focal length y, pixels")
     cx: float = Field(description="principal point x, pixels")
@@ -57,7 +57,7 @@ class PoseOut(BaseModel):
     object_id: int
     object_name: str
     confidence: float = Field(ge=0.0, le=1.0)
-    detection_score: float
+    detection_score: float = Field(description="the detector's score; 1 for a box of the request")
     bbox_xyxy: list[float] = Field(min_length=4, max_length=4, description="pixels")
     rotation: Matrix3 = Field(description="3x3 row-major, camera-from-object")
     translation_m: list[float] = Field(min_length=3, max_length=3, description="camera frame, m")
@@ -128,6 +128,16 @@ class ObjectOut(BaseModel):
     max_instances: int | None = Field(
         default=None, description="poses kept per image for this object (null: no limit)"
     )
+    scale_axis: str | None = Field(
+        default=None,
+        description="category-level objects: the box side (x, y or z) whose length sets the "
+        "scale (request size_m); null for an object known exactly",
+    )
+    default_size_m: float | None = Field(
+        default=None,
+        description="category-level objects: the size along scale_axis assumed without size_m "
+        "or depth, metres",
+    )
 
 
 class PipelineOut(BaseModel):
@@ -141,6 +151,8 @@ class PipelineOut(BaseModel):
     pose_model: ModelOut
     object_set: str
     objects: list[ObjectOut]
+    source: str = Field(default="", description="where the models come from")
+    licence: str = Field(default="", description="the models' licence")
 
 
 class ModelsResponse(BaseModel):

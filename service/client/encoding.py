@@ -22,7 +22,9 @@ class PoseRequestOptions(TypedDict, total=False):
     """The options of a pose request (the server's ``PoseOptions``); None = the server default.
 
     objects: ids or names, a list or a comma-separated string; refine: True/"icp" or
-    False/"none"; timeout_ms: the request's deadline on the server.
+    False/"none"; timeout_ms: the request's deadline on the server; boxes: detections to use
+    instead of the detector's, each ``{"bbox_xyxy": [x0, y0, x1, y1], "object": id or name}``
+    (image pixels); size_m: a category-level object's size along its scale axis, metres.
     """
 
     pipeline: str | None
@@ -31,6 +33,8 @@ class PoseRequestOptions(TypedDict, total=False):
     max_detections: int | None
     refine: bool | str | None
     timeout_ms: int | None
+    boxes: Sequence[Mapping[str, Any]] | None
+    size_m: float | None
 
 
 def _objects_field(value: Any) -> str:
@@ -41,6 +45,12 @@ def _refine_field(value: Any) -> str:
     return ("icp" if value else "none") if isinstance(value, bool) else str(value)
 
 
+def _boxes_field(value: Any) -> str:
+    return json.dumps(
+        [{"bbox_xyxy": [float(v) for v in b["bbox_xyxy"]], "object": b["object"]} for b in value]
+    )
+
+
 # how each option is written as a form field
 _FORM_FIELD: dict[str, Callable[[Any], str]] = {
     "pipeline": str,
@@ -49,6 +59,8 @@ _FORM_FIELD: dict[str, Callable[[Any], str]] = {
     "max_detections": lambda v: str(int(v)),
     "refine": _refine_field,
     "timeout_ms": lambda v: str(int(v)),
+    "boxes": _boxes_field,
+    "size_m": lambda v: repr(float(v)),
 }
 
 

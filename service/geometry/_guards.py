@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from service.errors import DegenerateInput, ShapeError
+from service.errors import DegenerateInput, ShapeError, SolverFailed
 
 __all__ = [
     "as_mask",
@@ -23,6 +23,7 @@ __all__ = [
     "as_weights",
     "as_intrinsics",
     "all_finite",
+    "require_finite_pose",
 ]
 
 
@@ -30,6 +31,13 @@ def all_finite(a: NDArray[Any]) -> bool:
     """True when every entry of ``a`` is finite (one reduction: a sum of finite values is
     finite, and inf or NaN anywhere makes it non-finite)."""
     return math.isfinite(float(np.add.reduce(a, axis=None))) if a.size else True
+
+
+def require_finite_pose(R: NDArray[Any], t: NDArray[Any], solver: str) -> None:
+    """SolverFailed when a solver's rotation ``R`` (3, 3) or translation ``t`` (3,) holds NaN or
+    Inf: finite but extreme inputs (points at 1e30, focal lengths of 1e-300) overflow inside."""
+    if not (all_finite(R) and all_finite(t)):
+        raise SolverFailed(f"{solver} produced a non-finite pose (the inputs overflow)")
 
 
 def as_points(a: ArrayLike, dim: int, name: str, *, finite: bool = True) -> NDArray[np.float64]:

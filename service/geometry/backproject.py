@@ -18,6 +18,8 @@ from service.errors import DegenerateInput, DepthError, ShapeError
 from service.geometry._guards import as_intrinsics, as_mask
 
 _BAND_PIXELS = 8192  # pixels per band of rows: (band, W, 3) float32 buffers of ~100 KB
+_POINT = np.dtype((np.void, 12))  # one point's 3 float32 as a single item
+_PIXEL = np.dtype((np.void, 8))  # one pixel's 2 int32 as a single item
 
 __all__ = ["backproject_depth", "backproject_depth_with_pixels", "sample_points"]
 
@@ -108,23 +110,28 @@ def _backproject(
     # normalised image coordinates of each column / row; skew is folded into x
     y_row = (np.arange(y0, y1, dtype=np.float32) - np.float32(cy)) * np.float32(1.0 / fy)
     x_col = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx)) * np.float32(1.0 / fx)
-    per_row = np.count_nonzero(valid, axis=1)
-    pts = np.empty((int(per_row.sum()), 3), dtype=np.float32)
+    pts = np.empty((int(np.count_nonzero(valid)), 3), dtype=np.float32)
     uv = np.empty((pts.shape[0], 2), dtype=np.int32) if with_pixels else None
-    # Bands of rows: fill a small dense (rows, w, 3) buffer, reused across bands, and keep its
-    # valid entries with np.compress straight into the output. Far faster in numpy than
-    # np.nonzero plus per-coordinate gathers, and the buffers stay in cache instead of being
-    # fresh, page-faulting image-sized temporaries.
+    # Bands of rows: fill a small dense (rows, w, 3) buffer, reused across bands, and copy its
+    # valid entries straight into the output. Far faster in numpy than np.nonzero plus
+    # per-coordinate gathers, and the buffers stay in cache instead of being fresh,
+    # page-faulting image-sized temporaries. Each point is copied as one 12-byte item (a void
+    # view of its 3 floats): boolean indexing of items is faster than np.compress of rows.
     band = max(1, min(h, _BAND_PIXELS // max(w, 1)))
     dense = np.empty((band, w, 3), dtype=np.float32)
+    dense_items = dense.reshape(-1, 3).view(_POINT).reshape(-1)
+    pts_items = pts.view(_POINT).reshape(-1)
     grid = np.empty((band, w, 2), dtype=np.int32) if with_pixels else None
-    if grid is not None:
+    if grid is not None and uv is not None:
         grid[..., 0] = np.arange(x0, x1, dtype=np.int32)[None, :]
+        grid_items = grid.reshape(-1, 2).view(_PIXEL).reshape(-1)
+        uv_items = uv.view(_PIXEL).reshape(-1)
     pos = 0
     for r0 in range(0, h, band):
         r1 = min(h, r0 + band)
         rows = r1 - r0
-        n_band = int(per_row[r0:r1].sum())
+        keep = valid[r0:r1].reshape(-1)
+        n_band = int(np.count_nonzero(keep))
         if n_band == 0:
             continue
         buf = dense[:rows]
@@ -134,12 +141,11 @@ def _backproject(
             x_n = x_n - np.float32(skew / fx) * y_row[r0:r1, None]
         np.multiply(buf[..., 2], x_n, out=buf[..., 0])
         np.multiply(buf[..., 2], y_row[r0:r1, None], out=buf[..., 1])
-        keep = valid[r0:r1].reshape(-1)
-        np.compress(keep, buf.reshape(-1, 3), axis=0, out=pts[pos : pos + n_band])
+        pts_items[pos : pos + n_band] = dense_items[: rows * w][keep]
         if uv is not None and grid is not None:
             gbuf = grid[:rows]
             gbuf[..., 1] = np.arange(y0 + r0, y0 + r1, dtype=np.int32)[:, None]
-            np.compress(keep, gbuf.reshape(-1, 2), axis=0, out=uv[pos : pos + n_band])
+            uv_items[pos : pos + n_band] = grid_items[: rows * w][keep]
         pos += n_band
     return pts, uv
 
@@ -156,7 +162,7 @@ def backproject_depth(
 
     See :func:`backproject_depth_with_pixels` for the arguments; this drops the pixel coordinates.
     """
-    return backproject_depth_with_pixels(depth, K, depth_scale_mm, box_xyxy=box_xyxy, mask=mask)[0]
+    return _backproject(depth, K, depth_scale_mm, box_xyxy, mask, with_pixels=False)[0]
 
 
 def sample_points(pts: ArrayLike, n: int, *, seed: int = 0) -> NDArray[np.floating]:

@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError
+from service.geometry._guards import require_finite_pose
 from service.geometry.transforms import matrix_from_quat_xyzw
 
 __all__ = ["DensePoseResult", "select_best_pose", "average_poses"]
@@ -142,4 +143,6 @@ def average_poses(
     q_mean = vecs[0]
     t_mean = (w @ ts) / w.sum()
     best = int(idx[np.argmax(c[idx])])
-    return DensePoseResult(matrix_from_quat_xyzw(q_mean), t_mean, float(c[idx].mean()), best)
+    R = matrix_from_quat_xyzw(q_mean)
+    require_finite_pose(R, t_mean, "the pose average")
+    return DensePoseResult(R, t_mean, float(c[idx].mean()), best)

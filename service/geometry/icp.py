@@ -1,7 +1,16 @@
-"""Point-to-point ICP refinement of a model pose against observed (depth) points.
+"""Point-to-plane ICP refinement of a model pose against observed (depth) points.
 
 The model points are in the object frame and the observed points in the camera frame, both in
 **millimetres**; the pose maps object to camera: ``x_cam = R @ x_obj + t_mm``.
+
+Point-to-plane (Chen & Medioni 1991) minimises the distances of the posed model points to the
+tangent planes at their observed partners, the planes taken from the model's normals at the
+current pose: a surface may slide along itself, so two different samplings of one surface (a
+model's point sample and a depth image) do not hold each other back as they do under
+point-to-point ICP, which needs 20-35 iterations from 1-2 degrees off where this needs about ten
+(a few of them on a 500-point subset). The nearest-neighbour queries are most of the cost; once
+the updates are small, a cache (:class:`_NearestCache`) re-queries only the points whose nearest
+observed points may have changed, and gives exactly the answers of a full query.
 
 Only the camera-facing side of an object is visible in depth. Callers should pass the model's
 visible-side points (e.g. those whose normals face the camera at the initial pose) when they can;
@@ -15,18 +24,28 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
-from service.geometry._guards import as_matrix, as_points, as_vector
-from service.geometry.rigid import kabsch
+from service.geometry._guards import as_matrix, as_points, as_vector, require_finite_pose
+from service.geometry.normals import estimate_normals
 
 __all__ = ["IcpResult", "refine_icp"]
 
 _COARSE_POINTS = 500  # model points per coarse iteration (large models only)
-_COARSE_SWITCH = 3.0  # switch to all points once an update moves points < this * tolerance
+# Switch to all points once an update moves points less than this (or 3 x the tolerance): the
+# coarse subset's own optimum lies ~0.2 deg from the full one, so converging it further is lost.
+_COARSE_SWITCH_MM = 0.3
+# Once the updates are small, a model point's partner is the weighted mean of its nearest
+# observed points (up to this many within max_distance_mm; _NearestCache.partners): a local
+# average of the noisy depth surface that moves smoothly with the model. A single nearest point
+# jumps from one noisy point to the next as the model moves, and ICP then jitters by a few um
+# (above the default tolerance) for tens of iterations on 0.5 mm depth noise.
+_PARTNERS = 3
+_DAMPING = 1e-9  # times trace(J^T J): leaves directions the planes do not fix (sliding) alone
 
 
 @dataclass(frozen=True)
@@ -38,7 +57,7 @@ class IcpResult:
         t_mm: (3,) float64 translation, object -> camera, mm.
         fitness: fraction of model points with an observed point within ``max_distance_mm`` at the
             final pose.
-        rmse_mm: RMS distance of those correspondences, mm.
+        rmse_mm: RMS distance of those correspondences (point to point), mm.
         iterations: number of ICP iterations run.
         converged: True when the pose update fell below ``tolerance_mm`` before the iteration cap.
     """
@@ -61,14 +80,20 @@ def refine_icp(
     iterations: int = 30,
     trim_fraction: float = 0.1,
     tolerance_mm: float = 1e-3,
+    normals_model: ArrayLike | None = None,
 ) -> IcpResult:
-    """Refine ``(R_init, t_init_mm)`` by point-to-point ICP of the model onto the observed points.
+    """Refine ``(R_init, t_init_mm)`` by point-to-plane ICP of the model onto the observed points.
 
     A KD-tree (``scipy.spatial.cKDTree``) is built once on the observed points. Each iteration
-    transforms the model by the current pose, matches each model point to its nearest observed
-    point, keeps matches within ``max_distance_mm``, drops the worst ``trim_fraction`` of those,
-    and updates the pose with a Kabsch fit. It stops when the largest displacement of a model
-    point caused by the update is below ``tolerance_mm``.
+    transforms the model (and its normals) by the current pose, matches each model point to its
+    nearest observed point, keeps matches within ``max_distance_mm``, drops the worst
+    ``trim_fraction`` of those (by distance), and updates the pose by the Gauss-Newton step on
+    the point-to-plane distances ``(R p + t - q) . R n`` (rotation about the model's centroid).
+    The partner ``q`` is the nearest observed point while the updates are large, then the mean
+    of the 3 nearest within ``max_distance_mm`` weighted by ``1 / d^2`` (a local average of the
+    depth noise, see ``_PARTNERS``). A model of over 1000 points runs on an evenly strided
+    500-point subset until an update moves points less than 0.3 mm. It stops when the largest
+    displacement of a model point caused by the update is below ``tolerance_mm``.
 
     Args:
         pts_model_mm: (M, 3) model points, object frame, mm (visible side preferred, see module).
@@ -80,6 +105,10 @@ def refine_icp(
         iterations: iteration cap.
         trim_fraction: fraction in [0, 1) of the farthest correspondences dropped per iteration.
         tolerance_mm: convergence threshold on the update's largest point displacement, mm.
+        normals_model: optional (M, 3) unit normals of the model points, object frame (sign
+            free), e.g. computed once per object with
+            :func:`service.geometry.normals.estimate_normals`; estimated here when not given
+            (about as long as the iterations for a 2000-point model).
 
     Returns:
         :class:`IcpResult`.
@@ -102,18 +131,35 @@ def refine_icp(
         raise DegenerateInput(
             "ICP needs at least 3 model and 3 observed points", field="pts_observed_mm"
         )
+    if normals_model is None:
+        Nm = estimate_normals(Pm)
+    else:
+        Nm = as_points(normals_model, 3, "normals_model")
+        if Nm.shape[0] != Pm.shape[0]:
+            raise ShapeError(
+                f"normals_model has {Nm.shape[0]} rows but pts_model_mm has {Pm.shape[0]}",
+                field="normals_model",
+            )
     tree = cKDTree(Po)
     # Coarse to fine: iterate on an evenly strided subset of a large model until the updates get
-    # small, then on every point; the nearest-neighbour queries are most of the cost.
+    # small, then on every point; the nearest-neighbour queries are most of the cost, and once
+    # the updates are small a cache answers most of them (exactly, see _NearestCache).
     stride = max(1, Pm.shape[0] // _COARSE_POINTS) if Pm.shape[0] > 2 * _COARSE_POINTS else 1
-    P_cur = Pm[::stride]
-    radius = math.sqrt(float(((Pm - Pm.mean(axis=0)) ** 2).sum(axis=1).max()))
+    switch_mm = max(_COARSE_SWITCH_MM, 3.0 * tolerance_mm)
+    P_cur, N_cur = Pm[::stride], Nm[::stride]
+    centroid = Pm.mean(axis=0)
+    radius = math.sqrt(float(((Pm - centroid) ** 2).sum(axis=1).max()))
+    cache: _NearestCache | None = None  # on every model point, once the updates are small
     converged = False
     it = 0
     while it < iterations:
         it += 1
         X = P_cur @ R.T + t
-        dist, nn = tree.query(X, k=1, distance_upper_bound=max_distance_mm)
+        if cache is None:
+            dist, nn = tree.query(X, k=1, distance_upper_bound=max_distance_mm)
+            partners = Po[np.minimum(nn, Po.shape[0] - 1)]  # rows beyond the bound: unused
+        else:
+            dist, partners = cache.partners(X)
         close = np.flatnonzero(np.isfinite(dist))
         if close.size < 3:
             raise SolverFailed(
@@ -124,27 +170,111 @@ def refine_icp(
         keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
         if keep_n < close.size:
             close = close[np.argpartition(dist[close], keep_n - 1)[:keep_n]]
-        try:
-            fit = kabsch(X[close], Po[nn[close]])
-        except DegenerateInput as exc:
-            raise SolverFailed("ICP correspondences are collinear") from exc
-        dR, dt = fit.R, fit.t
+        c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
+        omega, delta = _plane_step(X[close], partners[close], N_cur[close] @ R.T, c)
+        dR = np.asarray(cv2.Rodrigues(omega)[0], dtype=np.float64)
+        # x -> dR (x - c) + c + delta for every model point x at the current pose
         R = dR @ R
-        t = dR @ t + dt
-        # bound on the largest model-point displacement caused by this update: the centroid's
-        # move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 = sqrt(3 - tr dR)
-        c = X.mean(axis=0)
+        t = dR @ (t - c) + c + delta
+        # bound on the largest model-point displacement caused by this update: the pivot's move
+        # plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 = sqrt(3 - tr dR)
         rot_gap = math.sqrt(max(0.0, 3.0 - float(dR[0, 0] + dR[1, 1] + dR[2, 2])))
-        move = float(np.linalg.norm(dR @ c + dt - c)) + rot_gap * radius
-        if stride > 1:
-            if move < _COARSE_SWITCH * tolerance_mm:
-                stride, P_cur = 1, Pm
-        elif move < tolerance_mm:
+        move = math.sqrt(float(delta @ delta)) + rot_gap * radius
+        if stride == 1 and move < tolerance_mm:
             converged = True
             break
+        if move < switch_mm and cache is None:
+            stride, P_cur, N_cur = 1, Pm, Nm
+            cache = _NearestCache(Po, tree, max_distance_mm, _PARTNERS)
     X = Pm @ R.T + t
-    dist, _ = tree.query(X, k=1, distance_upper_bound=max_distance_mm)
+    if cache is None:
+        dist, _ = tree.query(X, k=1, distance_upper_bound=max_distance_mm)
+    else:
+        dist, _ = cache.partners(X)
     ok = np.isfinite(dist)
     fitness = float(ok.mean())
     rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else math.inf
+    require_finite_pose(R, t, "ICP")
     return IcpResult(R, t, fitness, rmse, it, converged)
+
+
+class _NearestCache:
+    """The exact ``k`` nearest observed points within ``max_distance_mm`` of each of a fixed set
+    of moving points, re-queried only where they may have changed.
+
+    A query finds each point's ``k + 1`` nearest observed points within a slightly larger bound
+    ``B``. While a point has moved less than ``(d_k+1 - d_k) / 2`` from where it was queried,
+    its ``k`` nearest cannot have changed (triangle inequality); where fewer than ``k + 1`` are
+    within ``B``, while it has moved less than ``B - max_distance_mm`` no other can have come
+    within ``max_distance_mm``. Only the other points are queried again. Near convergence the
+    updates are far smaller than the gaps between observed points, so most of the KD-tree work
+    is skipped, and the answers are those of a fresh query.
+    """
+
+    def __init__(
+        self, Po: NDArray[np.float64], tree: cKDTree, max_distance_mm: float, k: int
+    ) -> None:
+        self._tree, self._max, self._k = tree, max_distance_mm, k
+        # the observed points, and far away in the last row: where a query finds fewer than k
+        self._Po = np.vstack([Po, np.full((1, 3), 1e30)])
+        self._bound = max_distance_mm + max(1.0, 0.1 * max_distance_mm)
+        self._ref = np.empty((0, 3))  # positions at the last query of each point
+        self._Q = np.empty((0, k, 3))  # its k nearest observed points
+        self._slack2 = np.empty(0)  # squared distance it may move before a new query
+        self._eps2 = (1e-6 * max_distance_mm) ** 2  # keeps the weight of a zero distance finite
+
+    def _query(self, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        k = self._k
+        d, nn = self._tree.query(X, k=k + 1, distance_upper_bound=self._bound)
+        last, beyond = d[:, k - 1], d[:, k]
+        with np.errstate(invalid="ignore"):  # inf - inf where fewer than k + 1 were found
+            slack = np.where(np.isfinite(beyond), 0.5 * (beyond - last), self._bound - self._max)
+        return self._Po[nn[:, :k]], slack * slack
+
+    def partners(self, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(dist, partners)`` for the points ``X`` (m, 3) (always the same m points, moved):
+        the distance to the nearest observed point (``inf`` when none is within
+        ``max_distance_mm``, as ``cKDTree.query`` with ``distance_upper_bound``) and the (m, 3)
+        partner of each, the mean of its ``k`` nearest within ``max_distance_mm`` weighted by
+        ``1 / d^2`` (so the weights change continuously as the point moves, and a coincident
+        observed point takes all the weight); NaN where none is near."""
+        if self._ref.shape != X.shape:
+            self._Q, self._slack2 = self._query(X)
+            self._ref = X.copy()
+        else:
+            shift = X - self._ref
+            stale = np.flatnonzero(np.einsum("ij,ij->i", shift, shift) >= self._slack2)
+            if stale.size:
+                self._Q[stale], self._slack2[stale] = self._query(X[stale])
+                self._ref[stale] = X[stale]
+        Q = self._Q
+        diff = Q - X[:, None, :]
+        d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2 + diff[..., 2] ** 2  # (m, k)
+        d2[d2 > self._max * self._max] = np.inf
+        w = 1.0 / (d2 + self._eps2)  # 0 beyond the bound
+        with np.errstate(invalid="ignore", divide="ignore"):  # none near: NaN, unused
+            partners = np.einsum("ij,ijk->ik", w, Q) / np.einsum("ij->i", w)[:, None]
+        nearest2 = d2[:, 0]
+        for j in range(1, self._k):
+            nearest2 = np.minimum(nearest2, d2[:, j])
+        return np.sqrt(nearest2), partners
+
+
+def _plane_step(
+    x: NDArray[np.float64], q: NDArray[np.float64], n: NDArray[np.float64], c: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Gauss-Newton step ``(omega, delta)`` (a rotation vector about the pivot ``c`` (3,) and
+    a translation, mm) minimising ``sum ((x + omega x (x - c) + delta - q) . n)^2`` over the
+    matched points ``x`` (m, 3), their partners ``q`` (m, 3) and the unit normals ``n`` (m, 3)
+    at ``x``, all camera frame, mm."""
+    J = np.empty((x.shape[0], 7))
+    J[:, :3] = np.cross(x - c, n)  # d/d omega of (omega x (x - c)) . n
+    J[:, 3:6] = n
+    J[:, 6] = np.add.reduce((x - q) * n, axis=1)  # the residuals, as a 7th column
+    M = J.T @ J
+    A = M[:6, :6] + (_DAMPING * float(np.trace(M[:6, :6])) + 1e-300) * np.eye(6)
+    ok, step = cv2.solve(A, -M[:6, 6:7], flags=cv2.DECOMP_CHOLESKY)
+    if not ok:
+        ok, step = cv2.solve(A, -M[:6, 6:7], flags=cv2.DECOMP_SVD)
+    step6 = np.asarray(step, dtype=np.float64).reshape(6)
+    return step6[:3].copy(), step6[3:].copy()

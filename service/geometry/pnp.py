@@ -2,8 +2,8 @@
 
 A pose maps object to camera coordinates, ``x_cam = R_cam_from_obj @ x_obj + t_cam_from_obj_mm``;
 object points are in millimetres, image points in pixels (``u`` = column, ``v`` = row), ``K`` is a
-distortion-free pinhole matrix. OpenCV does the minimal and all-points solves (EPnP, SQPnP); the
-refinement is our own Levenberg-Marquardt on the rotation vector and translation, because
+distortion-free pinhole matrix. OpenCV does the minimal and all-points solves (AP3P, SQPnP); the
+refinement is our own Levenberg-Marquardt (:mod:`~service.geometry.reprojection`), because
 ``cv2.solvePnPRefineLM`` takes neither weights nor covariances.
 """
 
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -20,15 +19,21 @@ from numpy.typing import ArrayLike, NDArray
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import all_finite, as_intrinsics, as_points, as_weights
 from service.geometry.ransac import adaptive_iterations
+from service.geometry.reprojection import Reprojection, refine_lm, rotations, sq_errors_batch
 
 __all__ = ["PnPResult", "solve_pnp_ransac", "solve_pnp_uncertainty"]
 
-_SAMPLE = 4  # EPnP's minimum; the issue names SQPnP or EPnP as minimal solvers
-_CHUNK = 16  # hypotheses solved between two adaptive-stopping checks
+# A minimal sample is 3 points: AP3P (cv2.solveP3P, ~10 us on OpenCV 5.1 against ~26 us for a
+# 4-point EPnP) gives up to 4 poses, and all are scored on every point (instead of letting a 4th
+# point pick one), so the adaptive count is that of 3-point samples. Local optimisation (an
+# SQPnP solve on the inliers of each new best hypothesis) makes up for their noisier poses.
+_SAMPLE = 3
+_CHUNK = 16  # samples solved between two adaptive-stopping checks
 _COLLINEAR_RATIO = 1e-6
-# LM takes a step below this (rad; and times the depth, mm) without evaluating it, and stops:
-# 1e-4 rad = 0.006 deg, 0.06 mm at 600 mm, well under what 1 px of keypoint noise leaves.
-_STEP_TOL = 1e-4
+_SEED_SHARE = 2.0 / 3.0  # the confidence seed solves with this share of the top-weighted points
+_SEED_MIN = 6  # ... and at least this many (SQPnP is steadier, and faster, above its minimum)
+_NO_ERRORS = np.zeros(0)
+_NO_INLIERS = np.zeros(0, dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -50,21 +55,6 @@ class PnPResult:
     num_inliers: int
 
 
-class _Correspondences(NamedTuple):
-    """The correspondences a solve works on, with the camera: ``P`` (n, 3) object points, mm;
-    ``uv`` (n, 2) image points, px; ``K`` (3, 3) pinhole intrinsics, px."""
-
-    P: NDArray[np.float64]
-    uv: NDArray[np.float64]
-    K: NDArray[np.float64]
-
-    def subset(self, keep: NDArray[np.bool_]) -> _Correspondences:
-        """The rows where ``keep`` (n,) is True (no copy when it is True everywhere)."""
-        if np.count_nonzero(keep) == keep.size:
-            return self
-        return _Correspondences(self.P[keep], self.uv[keep], self.K)
-
-
 def _check_inputs(
     pts_obj_mm: ArrayLike, uv_px: ArrayLike, K: ArrayLike
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -81,179 +71,178 @@ def _usable_indices(
     P: NDArray[np.float64], uv: NDArray[np.float64], w: NDArray[np.float64] | None
 ) -> NDArray[np.intp]:
     """Indices of the correspondences with finite coordinates and a weight > 0 (NaN weight: no)."""
-    if all_finite(P) and all_finite(uv) and (w is None or float(w.min()) > 0):
-        return np.arange(P.shape[0])  # the common case, without per-row reductions
     usable = np.isfinite(P).all(axis=1) & np.isfinite(uv).all(axis=1)
     if w is not None:
         usable &= w > 0  # NaN compares False
     return np.flatnonzero(usable)
 
 
-def _check_spread(corr: _Correspondences) -> None:
-    """DegenerateInput when the object points are (near) collinear or the image points coincide."""
-    P, uv = corr.P, corr.uv
-    c = P - P.sum(axis=0) * (1.0 / P.shape[0])
-    (a, b, d), (_, e, f), (_, _, g) = (c.T @ c).tolist()
-    # second invariant of the scatter matrix = sum of the products of its eigenvalue pairs:
-    # (near) zero relative to trace^2 iff at most one direction has spread, i.e. collinear
-    trace = a + e + g
-    minors = a * e + a * g + e * g - b * b - d * d - f * f
+def _spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> tuple[float, float, float]:
+    """How the points spread: the trace and the second invariant of the object points' scatter
+    matrix, and the image points' summed squared deviation from their mean (px^2). One scatter
+    matrix of ``[P | uv]`` gives all three; a non-finite point makes them non-finite."""
+    Q = np.concatenate((P, uv), axis=1)
+    c = Q - np.add.reduce(Q, axis=0) * (1.0 / Q.shape[0])
+    S = (c.T @ c).tolist()
+    (a, b, d), (e, f), g = S[0][:3], S[1][1:3], S[2][2]
+    # second invariant = sum of the products of the eigenvalue pairs: (near) zero relative to
+    # trace^2 iff at most one direction has spread, i.e. the points are collinear
+    return a + e + g, a * e + a * g + e * g - b * b - d * d - f * f, S[3][3] + S[4][4]
+
+
+def _check_spread(spread: tuple[float, float, float]) -> None:
+    """DegenerateInput when the object points are (near) collinear or the image points coincide
+    (``spread`` from :func:`_spread`)."""
+    trace, minors, uv_spread = spread
     if not trace > 0 or minors < _COLLINEAR_RATIO**2 * trace * trace:
         raise DegenerateInput("object points are collinear or coincide", field="pts_obj_mm")
-    if float(np.abs(uv - uv[0]).max()) < 1e-9:
+    if uv_spread < 1e-18:
         raise DegenerateInput("image points coincide", field="uv_px")
 
 
-def _sq_errors(
-    corr: _Correspondences, R: NDArray[np.float64], t: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """(n,) squared reprojection errors (px^2) for one pose; ``inf`` at or behind the camera."""
-    P, uv, K = corr.P, corr.uv, corr.K
-    X = P @ R.T + t
-    z = X[:, 2]
-    front = z > 0
-    if front.all():
-        d = (X @ K[:2].T) / z[:, None] - uv
-        return d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = (X @ K[:2].T) / z[:, None] - uv
-    e2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]
-    e2[~front] = np.inf
-    return e2
-
-
-def _sq_errors_batch(
-    corr: _Correspondences, R: NDArray[np.float64], t: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """(H, n) squared reprojection errors for a stack of H poses ``R (H,3,3)``, ``t (H,3)``."""
-    X = np.matmul(corr.P, R.transpose(0, 2, 1)) + t[:, None, :]
-    z = X[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        proj = (X @ corr.K[:2].T) / z[..., None]
-    e2 = ((proj - corr.uv) ** 2).sum(axis=2)
-    e2[~(z > 0)] = np.inf
-    return e2
-
-
-def _rotation(rvec: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Rotation matrix (3, 3) of a Rodrigues vector."""
-    return np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
-
-
 def _solve(
-    P: NDArray[np.float64], uv: NDArray[np.float64], K: NDArray[np.float64], flag: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    prob: Reprojection, rows: NDArray[np.intp] | NDArray[np.bool_] | None, flag: int
+) -> NDArray[np.float64] | None:
+    """The pose ``(rvec, t)`` (6, 1) that OpenCV's ``flag`` solver finds for the ``rows`` of
+    ``prob`` (None: all), or None when it fails. It may be non-finite (its errors then are)."""
+    P, uv = (prob.P, prob.uv_cv) if rows is None else (prob.P[rows], prob.uv_cv[rows])
     try:
-        ok, rvec, tvec = cv2.solvePnP(P, uv, K, None, flags=flag)
+        ok, rvec, tvec = cv2.solvePnP(P, uv, prob.K_cv, None, flags=flag)
     except cv2.error:
         return None
-    if not ok or not math.isfinite(float(rvec.sum()) + float(tvec.sum())):
+    return np.concatenate((rvec, tvec)) if ok else None
+
+
+class _Search:
+    """The best hypothesis so far, by MSAC cost ``sum min(e_i^2, thr^2)``."""
+
+    __slots__ = ("prob", "thr2", "x", "cost", "e2", "inliers", "count", "buf")
+
+    def __init__(self, prob: Reprojection, thr2: float) -> None:
+        self.prob, self.thr2 = prob, thr2
+        self.x: NDArray[np.float64] | None = None  # None: no hypothesis yet (e2, inliers unset)
+        self.cost = math.inf
+        self.e2: NDArray[np.float64] = _NO_ERRORS
+        self.inliers: NDArray[np.bool_] = _NO_INLIERS
+        self.count = 0
+        self.buf: NDArray[np.float64] | None = None  # the evaluation at x, when there is one
+
+    def offer(self, x: NDArray[np.float64] | None) -> bool:
+        """Score the pose ``x`` (6, 1) on every point and keep it if it is the best so far."""
+        if x is None:
+            return False
+        buf = self.prob.evaluate(x, self.prob.buffer())
+        e2, _ = self.prob.sq_errors(buf[:, 6], buf)
+        cost = float(np.add.reduce(np.minimum(e2, self.thr2)))
+        if not cost < self.cost:  # NaN (a non-finite pose) included
+            return False
+        self._keep(x, cost, e2, buf)
+        return True
+
+    def _keep(
+        self,
+        x: NDArray[np.float64],
+        cost: float,
+        e2: NDArray[np.float64],
+        buf: NDArray[np.float64] | None,
+    ) -> None:
+        self.x, self.cost, self.e2, self.buf = x, cost, e2, buf
+        self.inliers = e2 < self.thr2
+        self.count = int(np.count_nonzero(self.inliers))
+
+    def local_optimisation(self) -> bool:
+        """Offer the SQPnP solve on the best hypothesis' inliers (LO-RANSAC); True if kept."""
+        if _SEED_MIN <= self.count < self.prob.n:
+            return self.offer(_solve(self.prob, self.inliers, cv2.SOLVEPNP_SQPNP))
+        return False
+
+    def ransac(
+        self,
+        uv: NDArray[np.float64],
+        K: NDArray[np.float64],
+        w: NDArray[np.float64] | None,
+        *,
+        iterations: int,
+        confidence: float,
+        seed: int,
+    ) -> None:
+        """Minimal-sample hypotheses drawn by weight, scored in batches against ``uv`` (n, 2)
+        through the full ``K``, each new best one re-solved on its inliers; as many as the
+        adaptive count asks, at most ``iterations``."""
+        n = self.prob.n
+        rng = np.random.default_rng(seed)
+        needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
+        done = 0
+        while done < min(needed, iterations):
+            m = min(_CHUNK, min(needed, iterations) - done)
+            keys = np.log(rng.random((m, n)))
+            if w is not None:
+                # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement.
+                keys = keys / w
+            samples = np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE]
+            done += m
+            poses = _minimal_poses(self.prob, samples)
+            if poses is None:
+                continue
+            rv, tv = poses
+            e2b = sq_errors_batch(self.prob.P, uv, K, rotations(rv), tv)
+            costs = np.add.reduce(np.minimum(e2b, self.thr2), axis=1)
+            costs[np.isnan(costs)] = np.inf  # a non-finite pose (argmin would pick a NaN)
+            h = int(np.argmin(costs))
+            if costs[h] < self.cost:
+                x = np.concatenate((rv[h], tv[h])).reshape(6, 1)
+                self._keep(x, float(costs[h]), e2b[h], None)
+                self.local_optimisation()
+                needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
+
+
+def _minimal_poses(
+    prob: Reprojection, samples: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """Every pose AP3P finds for each 3-point sample (``samples`` (m, 3) rows of ``prob``): the
+    Rodrigues vectors (H, 3) and translations (H, 3), mm; None when there is none."""
+    rvecs: list[NDArray[np.float64]] = []
+    tvecs: list[NDArray[np.float64]] = []  # (3, 1) each
+    Ps, uvs, K = prob.P[samples], prob.uv_cv[samples], prob.K_cv
+    for i in range(samples.shape[0]):
+        try:
+            count, rv, tv = cv2.solveP3P(Ps[i], uvs[i], K, None, flags=cv2.SOLVEPNP_AP3P)
+        except cv2.error:
+            continue
+        if count:
+            rvecs += map(np.asarray, rv)
+            tvecs += map(np.asarray, tv)
+    if not rvecs:
         return None
-    return np.asarray(rvec, dtype=np.float64).reshape(3), np.asarray(tvec, np.float64).reshape(3)
-
-
-def _lm_refine(
-    corr: _Correspondences,
-    rvec: NDArray[np.float64],
-    tvec: NDArray[np.float64],
-    *,
-    sqrt_w: NDArray[np.float64] | None = None,
-    whiten: NDArray[np.float64] | None = None,
-    max_iterations: int = 20,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Levenberg-Marquardt on ``(rvec, t)`` minimising ``sum |W_i (proj_i - uv_i)|^2``.
-
-    ``W_i`` is ``sqrt_w[i] * I`` (weighted least squares) or ``whiten[i]`` (2x2, e.g. the transposed
-    Cholesky factor of an inverse covariance, giving the Mahalanobis error). The Jacobian is
-    OpenCV's analytic one from ``cv2.projectPoints``.
-    """
-    P, uv, K = corr.P, corr.uv, corr.K
-    n = P.shape[0]
-    sw2 = None if sqrt_w is None else np.repeat(sqrt_w, 2)
-    uv_flat = uv.reshape(-1)
-
-    def residual(
-        rv: NDArray[np.float64], tv: NDArray[np.float64]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        proj, J = cv2.projectPoints(P, rv, tv, K, None)
-        r = np.asarray(proj, dtype=np.float64).reshape(-1) - uv_flat
-        J6 = np.asarray(J, dtype=np.float64)[:, :6]
-        if sw2 is not None:
-            return r * sw2, J6 * sw2[:, None]
-        if whiten is not None:
-            r = np.matmul(whiten, r.reshape(n, 2, 1)).reshape(-1)
-            return r, np.matmul(whiten, J6.reshape(n, 2, 6)).reshape(2 * n, 6)
-        return r, J6
-
-    rv, tv = rvec.astype(np.float64).reshape(3), tvec.astype(np.float64).reshape(3)
-    r, J = residual(rv, tv)
-    cost = float(r @ r)
-    A = J.T @ J
-    g = J.T @ r
-    lam = 1e-3
-    tiny = 1e-24 * n  # a noise-free fit: nothing left to reduce
-    for _ in range(max_iterations):
-        if cost <= tiny:
-            break
-        H = A.copy()
-        H.flat[::7] = A.flat[::7] * (1.0 + lam) + 1e-12
-        ok, step = cv2.solve(H, -g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
-        if not ok:
-            ok, step = cv2.solve(H, -g.reshape(6, 1), flags=cv2.DECOMP_SVD)
-        step = np.asarray(step, dtype=np.float64).reshape(6)
-        rv_new, tv_new = rv + step[:3], tv + step[3:]
-        rot, trans = step[:3], step[3:]
-        if (
-            float(rot @ rot) < _STEP_TOL**2
-            and float(trans @ trans) < (_STEP_TOL * (1.0 + abs(float(tv[2])))) ** 2
-        ):
-            # Near the minimum a step this small leaves an error far below it (quadratically so
-            # for a zero-residual fit): take it without paying for one more residual evaluation.
-            return rv_new, tv_new
-        r_new, J_new = residual(rv_new, tv_new)
-        cost_new = float(r_new @ r_new)
-        if math.isfinite(cost_new) and cost_new < cost:
-            decrease = cost - cost_new
-            rv, tv, r, J, cost = rv_new, tv_new, r_new, J_new, cost_new
-            A = J.T @ J
-            g = J.T @ r
-            lam *= 0.1
-            if decrease <= 1e-12 * (cost + decrease):
-                break
-        else:
-            lam *= 10.0
-            if lam > 1e12:
-                break
-    return rv, tv
+    H = len(rvecs)
+    return np.concatenate(rvecs).reshape(H, 3), np.concatenate(tvecs).reshape(H, 3)
 
 
 def _finish(
-    corr: _Correspondences,
-    rvec: NDArray[np.float64],
-    tvec: NDArray[np.float64],
+    x: NDArray[np.float64],
+    e2: NDArray[np.float64],
     inliers: NDArray[np.bool_],
-    usable_idx: NDArray[np.intp],
+    count: int,
+    usable_idx: NDArray[np.intp] | None,
     n_total: int,
     min_inliers: int,
-    e2_all: NDArray[np.float64] | None = None,
 ) -> PnPResult:
-    """The result for the pose ``(rvec, tvec)`` and its ``inliers`` (n,) among ``corr``, whose
-    rows are ``usable_idx`` (n,) of the caller's ``n_total`` correspondences."""
-    R = _rotation(rvec)
-    t = tvec.reshape(3).copy()
-    # a non-finite R or t makes these errors non-finite too: one check covers all three
-    e2 = _sq_errors(corr.subset(inliers), R, t) if e2_all is None else e2_all[inliers]
-    count = int(np.count_nonzero(inliers))
+    """The result for the pose ``x`` (6, 1), the squared errors ``e2`` (n,) of the usable points
+    at it and their ``inliers`` (n,, ``count`` of them True); ``usable_idx`` (n,) are their rows
+    among the caller's ``n_total`` correspondences (None: all)."""
     if count < min_inliers:
         raise SolverFailed(f"PnP kept {count} inliers, fewer than min_inliers={min_inliers}")
-    if not all_finite(e2):
+    e2_in = e2 if count == e2.size else e2[inliers]
+    # a non-finite pose makes these errors non-finite too: one check covers the pose as well
+    if not all_finite(e2_in):
         raise SolverFailed("PnP pose is non-finite or puts inlier points behind the camera")
-    if usable_idx.size == n_total:
-        mask = inliers.copy()
+    R = np.asarray(cv2.Rodrigues(x[:3])[0], dtype=np.float64)
+    if usable_idx is None:
+        mask = inliers
     else:
         mask = np.zeros(n_total, dtype=bool)
         mask[usable_idx[inliers]] = True
-    return PnPResult(R, t, mask, float(np.sqrt(e2).sum()) / count, count)
+    return PnPResult(R, x[3:, 0].copy(), mask, float(np.add.reduce(np.sqrt(e2_in))) / count, count)
 
 
 def solve_pnp_ransac(
@@ -268,14 +257,18 @@ def solve_pnp_ransac(
     min_inliers: int = 4,
     confidence: float = 0.999,
     refine: bool = True,
+    seed_accept_ratio: float = 0.7,
 ) -> PnPResult:
-    """Robust PnP: RANSAC over minimal 4-point EPnP solves, then weighted LM on the inliers.
+    """Robust PnP: seeded RANSAC over minimal AP3P solves, then weighted LM on the inliers.
 
-    An all-points SQPnP solve is tried first; when every usable point is an inlier of it, RANSAC
-    is skipped (the common case for clean keypoints). Otherwise hypotheses come from 4-point
+    Seeds first: an all-points SQPnP solve, and, when the weights differ, an SQPnP solve on the
+    top-weighted two thirds (at least 6) of the points (keypoint confidences put the model's
+    mistakes last). When every usable point is an inlier of the better seed, or at least
+    ``seed_accept_ratio`` of them are (after one SQPnP re-solve on its inliers), RANSAC is
+    skipped: the common case for a model's keypoints. Otherwise hypotheses come from 4-point
     samples drawn (weighted by ``weights``, without replacement) with
-    ``np.random.default_rng(seed)``, scored by MSAC, and the iteration count adapts to the best
-    inlier ratio at ``confidence``.
+    ``np.random.default_rng(seed)``, scored by MSAC, each new best one re-solved on its inliers,
+    and the iteration count adapts to the best inlier ratio at ``confidence``.
 
     Args:
         pts_obj_mm: (N, 3) object-frame points, mm.
@@ -289,6 +282,8 @@ def solve_pnp_ransac(
         min_inliers: fewest inliers accepted (at least 4).
         confidence: RANSAC stopping confidence for the adaptive iteration count.
         refine: run the weighted LM refinement (on by default).
+        seed_accept_ratio: share of the usable points that must be inliers of a seed for RANSAC
+            to be skipped; above 1, RANSAC runs unless every point is an inlier.
 
     Returns:
         :class:`PnPResult`; ``reprojection_error_px`` is the unweighted mean over inliers.
@@ -302,82 +297,91 @@ def solve_pnp_ransac(
     P_all, uv_all, Km = _check_inputs(pts_obj_mm, uv_px, K)
     n_total = P_all.shape[0]
     w_all = as_weights(weights, n_total)
-    if not (reprojection_px > 0) or iterations < 1:
-        raise ShapeError("reprojection_px must be > 0 and iterations >= 1", field="reprojection_px")
-    usable_idx = _usable_indices(P_all, uv_all, w_all)
-    n = usable_idx.size
-    if n < 4:
-        raise DegenerateInput(
-            f"PnP needs at least 4 usable correspondences, got {n}", field="pts_obj_mm"
+    if not (reprojection_px > 0) or iterations < 1 or not (seed_accept_ratio > 0):
+        raise ShapeError(
+            "reprojection_px and seed_accept_ratio must be > 0 and iterations >= 1",
+            field="reprojection_px",
         )
-    if n == n_total:
-        corr = _Correspondences(P_all, uv_all, Km)
-        w = w_all
-    else:
-        corr = _Correspondences(P_all[usable_idx], uv_all[usable_idx], Km)
-        w = None if w_all is None else w_all[usable_idx]
-    _check_spread(corr)
-    P, uv = corr.P, corr.uv
+    P, uv, w, usable_idx = _usable(P_all, uv_all, w_all)
+    n = P.shape[0]
     min_inliers = max(4, int(min_inliers))
-    thr2 = float(reprojection_px) ** 2
+    prob = Reprojection(P, uv, Km)
 
-    best: tuple[NDArray[np.float64], NDArray[np.float64]] | None = _solve(
-        P, uv, Km, cv2.SOLVEPNP_SQPNP
-    )
-    best_cost = math.inf
-    inliers = np.zeros(n, dtype=bool)
-    if best is not None:
-        e2 = _sq_errors(corr, _rotation(best[0]), best[1])
-        inliers = e2 < thr2
-        best_cost = float(np.minimum(e2, thr2).sum())
-
-    if not inliers.all() and n > _SAMPLE:
-        rng = np.random.default_rng(seed)
-        needed = adaptive_iterations(inliers.sum() / n, _SAMPLE, confidence, iterations)
-        done = 0
-        while done < min(needed, iterations):
-            m = min(_CHUNK, iterations - done)
-            keys = np.log(rng.random((m, n)))
-            if w is not None:
-                # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement.
-                keys = keys / w
-            samples = np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE]
-            Rs, ts = [], []
-            for s in samples:
-                sol = _solve(P[s], uv[s], Km, cv2.SOLVEPNP_EPNP)
-                if sol is not None:
-                    Rs.append(_rotation(sol[0]))
-                    ts.append(sol)
-            done += m
-            if not Rs:
-                continue
-            e2b = _sq_errors_batch(corr, np.stack(Rs), np.stack([s[1] for s in ts]))
-            costs = np.minimum(e2b, thr2).sum(axis=1)
-            h = int(np.argmin(costs))
-            if costs[h] < best_cost:
-                best_cost = float(costs[h])
-                best = ts[h]
-                inliers = e2b[h] < thr2
-                needed = adaptive_iterations(inliers.sum() / n, _SAMPLE, confidence, iterations)
-
-    if best is None or inliers.sum() < min_inliers:
+    search = _Search(prob, float(reprojection_px) ** 2)
+    search.offer(_solve(prob, None, cv2.SOLVEPNP_SQPNP))
+    if search.count < n:
+        accept = max(min_inliers, math.ceil(seed_accept_ratio * n))
+        top = max(_SEED_MIN, math.ceil(_SEED_SHARE * n))
+        if w is not None and top < n and np.minimum.reduce(w) < np.maximum.reduce(w):
+            search.offer(_solve(prob, np.argpartition(-w, top - 1)[:top], cv2.SOLVEPNP_SQPNP))
+        if search.count < accept:
+            search.local_optimisation()
+        if search.count < accept and n > _SAMPLE:
+            search.ransac(uv, Km, w, iterations=iterations, confidence=confidence, seed=seed)
+    if search.x is None or search.count < min_inliers:
         raise SolverFailed(
             f"PnP-RANSAC found no pose with {min_inliers} inliers within {reprojection_px} px"
         )
-    rvec, tvec = best
-    e2_final: NDArray[np.float64] | None = None
+    x, e2, inliers, count = search.x, search.e2, search.inliers, search.count
     if refine:
-        for _ in range(2):  # refine, re-select inliers, refine once more if the set changed
-            sw = None if w is None else np.sqrt(w[inliers])
-            rvec, tvec = _lm_refine(corr.subset(inliers), rvec, tvec, sqrt_w=sw)
-            e2_final = _sq_errors(corr, _rotation(rvec), tvec)
-            new = e2_final < thr2
-            if np.array_equal(new, inliers):
-                break
-            if np.count_nonzero(new) < min_inliers:
-                break  # keep the refined set
-            inliers = new
-    return _finish(corr, rvec, tvec, inliers, usable_idx, n_total, min_inliers, e2_final)
+        x, e2, inliers, count = _refine(search, x, w, min_inliers)
+    return _finish(x, e2, inliers, count, usable_idx, n_total, min_inliers)
+
+
+def _usable(
+    P_all: NDArray[np.float64], uv_all: NDArray[np.float64], w_all: NDArray[np.float64] | None
+) -> tuple[
+    NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None, NDArray[np.intp] | None
+]:
+    """The usable correspondences ``(P, uv, w)`` and their rows (None: all), after the checks
+    that at least 4 are usable and spread out (DegenerateInput otherwise)."""
+    n_total = P_all.shape[0]
+    spread = _spread(P_all, uv_all) if n_total >= 4 else None
+    if (
+        spread is not None
+        and math.isfinite(sum(spread))
+        and (w_all is None or np.minimum.reduce(w_all) > 0)
+    ):
+        _check_spread(spread)  # the common case: every point finite and weighing > 0
+        return P_all, uv_all, w_all, None
+    # some point is non-finite or weighs 0 or NaN (or the inputs overflow): find the usable ones
+    idx = _usable_indices(P_all, uv_all, w_all)
+    if idx.size < 4:
+        raise DegenerateInput(
+            f"PnP needs at least 4 usable correspondences, got {idx.size}", field="pts_obj_mm"
+        )
+    if idx.size == n_total and spread is not None:
+        _check_spread(spread)
+        return P_all, uv_all, w_all, None
+    P, uv = P_all[idx], uv_all[idx]
+    _check_spread(_spread(P, uv))
+    return P, uv, None if w_all is None else w_all[idx], idx
+
+
+def _refine(
+    search: _Search, x: NDArray[np.float64], w: NDArray[np.float64] | None, min_inliers: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], int]:
+    """Weighted LM from the best hypothesis ``x`` (6, 1) of ``search`` on its inliers, a
+    re-selection of the inliers at the refined pose, and once more if they changed; returns
+    ``(x, e2, inliers, count)``."""
+    prob, n = search.prob, search.prob.n
+    inliers, count, buf = search.inliers, search.count, search.buf
+    e2 = search.e2
+    for _ in range(2):
+        if w is None:
+            wts = inliers.astype(np.float64)
+        else:
+            wts = w if count == n else w * inliers
+        x, r, buf = refine_lm(prob, x, buf, weights=wts)
+        e2, _ = prob.sq_errors(r, buf)
+        new = e2 < search.thr2
+        new_count = int(np.count_nonzero(new))
+        if new_count == count and (count == n or bool((new == inliers).all())):
+            break
+        if new_count < min_inliers:
+            break  # keep the refined set
+        inliers, count, buf = new, new_count, None
+    return x, e2, inliers, count
 
 
 def _whitening_from_cov(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -466,10 +470,11 @@ def solve_pnp_uncertainty(
             field="uv_cov_px2",
         )
     R0 = np.asarray(init.R_cam_from_obj, dtype=np.float64)
-    rvec0 = np.asarray(cv2.Rodrigues(R0)[0], dtype=np.float64).reshape(3)
-    corr = _Correspondences(P_all[idx], uv_all[idx], Km)
-    _check_spread(corr)
-    rvec, tvec = _lm_refine(
-        corr, rvec0, np.asarray(init.t_cam_from_obj_mm, np.float64), whiten=W_all[idx]
-    )
-    return _finish(corr, rvec, tvec, np.ones(idx.size, dtype=bool), idx, n_total, 4)
+    rvec0 = np.asarray(cv2.Rodrigues(R0)[0], dtype=np.float64).reshape(3, 1)
+    t0 = np.asarray(init.t_cam_from_obj_mm, np.float64).reshape(3, 1)
+    P, uv = P_all[idx], uv_all[idx]
+    _check_spread(_spread(P, uv))
+    prob = Reprojection(P, uv, Km)
+    x, r, buf = refine_lm(prob, np.concatenate((rvec0, t0)), whiten=W_all[idx])
+    e2, _ = prob.sq_errors(r, buf)
+    return _finish(x, e2, np.ones(idx.size, dtype=bool), idx.size, idx, n_total, 4)

@@ -16,7 +16,7 @@ def adaptive_iterations(inlier_ratio: float, sample_size: int, confidence: float
     Args:
         inlier_ratio: fraction of inliers among the usable points of the best hypothesis so far,
             in [0, 1].
-        sample_size: points in a minimal sample (4 for EPnP, 3 for a rigid fit).
+        sample_size: points in a minimal sample (3 for P3P and for a rigid fit).
         confidence: stopping confidence, in (0, 1).
         cap: the most hypotheses the caller allows (returned when no inlier is known yet).
     """

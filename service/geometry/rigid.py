@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
-from service.geometry._guards import as_points, as_weights
+from service.geometry._guards import as_points, as_weights, require_finite_pose
 from service.geometry.ransac import adaptive_iterations
 
 __all__ = ["RigidFit", "kabsch", "umeyama", "fit_rigid_ransac"]
@@ -157,6 +157,7 @@ def _closed_form(
             f"a rigid fit needs at least 3 usable points, got {S.shape[0]}", field="src"
         )
     R, t, scale, rmse = _fit(S, D, w, with_scale)
+    require_finite_pose(R, t, "the rigid fit")
     return RigidFit(R, t, scale, rmse, usable, int(S.shape[0]))
 
 
@@ -299,4 +300,5 @@ def fit_rigid_ransac(
         inliers = new
     mask = np.zeros(n_total, dtype=bool)
     mask[idx[inliers]] = True
+    require_finite_pose(R1, t1, "the RANSAC rigid fit")
     return RigidFit(R1, t1, s1, rmse, mask, int(inliers.sum()))

@@ -1,7 +1,9 @@
 """Which addresses a URL fetch may connect to: public ones, plus an explicit allow-list.
 
-Pure: host names and IP addresses in, a refusal reason (or None) out. The fetcher resolves
-names and asks here about every address it got, on every redirect hop.
+Pure: host names, IP addresses and ports in, a refusal reason (or None) out. The fetcher
+resolves names and asks here about every address it got, on every redirect hop. A refusal
+never says what a name resolved to (that would map the private network for the client); the
+fetcher logs it instead.
 """
 
 from __future__ import annotations
@@ -70,24 +72,34 @@ class AddressPolicy:
 
     allow_hosts: lower-case host names (or IP literals); "*.example.com" matches subdomains.
     allow_networks: networks whose addresses are allowed even when not public.
+    allow_ports: the ports a non-public address allowed by either list may be fetched on.
     """
 
     allow_hosts: frozenset[str] = frozenset()
     allow_networks: tuple[IPNetwork, ...] = ()
+    allow_ports: frozenset[int] = frozenset({80, 443})
 
     @classmethod
     def build(
-        cls, *, allow_hosts: Iterable[str] = (), allow_networks: Iterable[str] = ()
+        cls,
+        *,
+        allow_hosts: Iterable[str] = (),
+        allow_networks: Iterable[str] = (),
+        allow_ports: Iterable[int] = (80, 443),
     ) -> AddressPolicy:
-        """Build from settings strings; raise ValueError naming a malformed CIDR."""
+        """Build from settings strings; raise ValueError naming a malformed CIDR or port."""
         networks = []
         for cidr in allow_networks:
             try:
                 networks.append(ipaddress.ip_network(cidr, strict=False))
             except ValueError as exc:
                 raise ValueError(f"allow_networks: {cidr!r} is not a CIDR: {exc}") from None
+        ports = frozenset(allow_ports)
+        bad = sorted(p for p in ports if not 1 <= p <= 65535)
+        if bad:
+            raise ValueError(f"allow_ports: {bad} are not TCP ports (1..65535)")
         hosts = frozenset(h.strip().lower().rstrip(".") for h in allow_hosts if h.strip())
-        return cls(allow_hosts=hosts, allow_networks=tuple(networks))
+        return cls(allow_hosts=hosts, allow_networks=tuple(networks), allow_ports=ports)
 
     def host_allowed(self, host: str) -> bool:
         name = host.lower().rstrip(".")
@@ -97,11 +109,22 @@ class AddressPolicy:
             pattern.startswith("*.") and name.endswith(pattern[1:]) for pattern in self.allow_hosts
         )
 
-    def refusal(self, host: str, ip: IPAddress) -> str | None:
-        """Why connecting to ip (resolved from host) is refused, or None when allowed."""
-        if self.host_allowed(host) or any(
-            ip.version == net.version and ip in net for net in self.allow_networks
-        ):
-            return None
+    def refusal(self, host: str, ip: IPAddress, port: int | None = None) -> str | None:
+        """Why connecting to ip:port (resolved from host) is refused, or None when allowed.
+
+        The reason names the host as the client wrote it, and the kind of address only when
+        the client wrote the address itself.
+        """
         reason = non_public_reason(ip)
-        return f"{host} resolves to {ip}, a {reason} address" if reason else None
+        if reason is None:
+            return None
+        listed = self.host_allowed(host) or any(
+            ip.version == net.version and ip in net for net in self.allow_networks
+        )
+        if not listed:
+            if parse_ip(host) is not None:
+                return f"{host} is not a public address ({reason})"
+            return f"{host} is not a public address"
+        if port is not None and port not in self.allow_ports:
+            return f"port {port} is not one of the ports allowed for {host}"
+        return None

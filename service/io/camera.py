@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -10,11 +9,16 @@ from typing import Any
 
 import numpy as np
 
-from service.errors import CameraError
+from service.errors import CameraError, echo
+from service.io.json_input import load_json
 
 _REQUIRED = ("fx", "fy", "cx", "cy")
 # BOP's camera.json spells the depth scale "depth_scale" (mm per unit) and carries the size.
 _OPTIONAL = ("depth_scale_mm", "depth_scale", "width", "height")
+# Finite but extreme intrinsics overflow the solvers (a focal length of 1e-300 px puts every
+# back-projected point at infinity): only values a real camera can have are accepted.
+FOCAL_RANGE_PX = (1.0, 1e7)
+DEPTH_SCALE_RANGE_MM = (1e-4, 1e4)
 
 
 @dataclass(frozen=True)
@@ -51,12 +55,13 @@ def parse_camera(
 
     Raises:
         CameraError: malformed JSON, missing/unknown keys, non-finite or non-positive focal
-            lengths or depth scale, principal point outside the image, size mismatch.
+            lengths or depth scale, focal lengths outside ``FOCAL_RANGE_PX`` or a depth scale
+            outside ``DEPTH_SCALE_RANGE_MM``, principal point outside the image, size mismatch.
     """
     mapping = _as_mapping(obj, field=field)
-    unknown = sorted(set(mapping) - set(_REQUIRED) - set(_OPTIONAL))
+    unknown = sorted(str(k) for k in set(mapping) - set(_REQUIRED) - set(_OPTIONAL))
     if unknown:
-        raise CameraError(f"{field} has unknown keys {unknown}", field=field)
+        raise CameraError(f"{field} has unknown keys {echo(unknown)}", field=field)
     missing = [k for k in _REQUIRED if k not in mapping]
     if missing:
         raise CameraError(f"{field} is missing {missing}", field=field)
@@ -64,6 +69,12 @@ def parse_camera(
     for key, value in (("fx", fx), ("fy", fy)):
         if value <= 0:
             raise CameraError(f"{field}.{key} must be > 0", field=f"{field}.{key}")
+        lo, hi = FOCAL_RANGE_PX
+        if not lo <= value <= hi:
+            raise CameraError(
+                f"{field}.{key} = {value:g} is not a focal length in pixels ({lo:g}..{hi:g})",
+                field=f"{field}.{key}",
+            )
     height, width = image_hw
     for key, value, size in (("cx", cx, width), ("cy", cy, height)):
         if not 0 <= value <= size:
@@ -74,7 +85,7 @@ def parse_camera(
     for key, size in (("width", width), ("height", height)):
         if key in mapping and _number(mapping, key, field=field) != size:
             raise CameraError(
-                f"{field}.{key} = {mapping[key]} but the image is {size} pixels",
+                f"{field}.{key} = {echo(mapping[key])} but the image is {size} pixels",
                 field=f"{field}.{key}",
             )
     return Camera(fx=fx, fy=fy, cx=cx, cy=cy, depth_scale_mm=_depth_scale(mapping, field=field))
@@ -82,10 +93,7 @@ def parse_camera(
 
 def _as_mapping(obj: Mapping[str, Any] | str | bytes, *, field: str) -> Mapping[str, Any]:
     if isinstance(obj, str | bytes | bytearray):
-        try:
-            obj = json.loads(obj)
-        except (ValueError, RecursionError) as exc:
-            raise CameraError(f"{field} is not valid JSON: {exc}", field=field) from None
+        obj = load_json(obj, field=field, error=CameraError)
     if not isinstance(obj, Mapping):
         raise CameraError(f"{field} must be a JSON object", field=field)
     return obj
@@ -96,7 +104,10 @@ def _number(mapping: Mapping[str, Any], key: str, *, field: str) -> float:
     # bool is an int subclass; "600" is a typo for 600 we refuse to guess about.
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise CameraError(f"{field}.{key} must be a number", field=f"{field}.{key}")
-    number = float(value)
+    try:
+        number = float(value)
+    except OverflowError:  # an int beyond the float range
+        raise CameraError(f"{field}.{key} is out of range", field=f"{field}.{key}") from None
     if not math.isfinite(number):
         raise CameraError(f"{field}.{key} must be finite", field=f"{field}.{key}")
     return number
@@ -115,4 +126,10 @@ def _depth_scale(mapping: Mapping[str, Any], *, field: str) -> float:
     scale = values.pop()
     if scale <= 0:
         raise CameraError(f"{field}.{given[0]} must be > 0", field=f"{field}.{given[0]}")
+    lo, hi = DEPTH_SCALE_RANGE_MM
+    if not lo <= scale <= hi:
+        raise CameraError(
+            f"{field}.{given[0]} = {scale:g} mm per unit is outside {lo:g}..{hi:g}",
+            field=f"{field}.{given[0]}",
+        )
     return scale

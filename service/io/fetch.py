@@ -1,10 +1,14 @@
 """Fetch an image URL without becoming a proxy into the private network (SSRF).
 
 Each hop: only http/https; resolve the host; refuse non-public addresses unless listed
-(``AddressPolicy``); connect to the very address that was checked (the request URL is
-rewritten to the IP, the Host header and TLS SNI keep the name, so a second DNS answer
-cannot swap the target); follow at most ``max_redirects`` redirects by hand, checking each;
-stream the body under a byte cap; accept only image-like content types.
+(``AddressPolicy``, listed ones on the listed ports only); connect to the very address that was
+checked (the request URL is rewritten to the IP, the Host header and TLS SNI keep the name, so a
+second DNS answer cannot swap the target); follow at most ``max_redirects`` redirects by hand,
+checking each; stream the body under a byte cap; accept only image-like content types. The
+whole fetch ends at the request's deadline when that comes before ``total_timeout_s``.
+
+Errors name the URL's host as the client wrote it, never an address it resolved to, and quote
+what the remote server sent only through ``echo``; the addresses go to the log.
 
 All network access goes through an httpx transport, injectable for tests.
 """
@@ -12,15 +16,26 @@ All network access goes through an httpx transport, injectable for tests.
 from __future__ import annotations
 
 import asyncio
+import logging
 import socket
 import ssl
+import time
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
 import httpx
 
-from service.errors import FetchError, FetchTimeout, ForbiddenURL, PayloadTooLarge
+from service.errors import (
+    DeadlineExceeded,
+    FetchError,
+    FetchTimeout,
+    ForbiddenURL,
+    PayloadTooLarge,
+    echo,
+)
 from service.io.addresses import AddressPolicy, IPAddress, parse_ip
+
+log = logging.getLogger("sextant.fetch")
 
 Resolver = Callable[[str], Sequence[str]]
 
@@ -70,6 +85,7 @@ class UrlFetcher:
         allow_hosts: host names (or "*.suffix") allowed even when they resolve to
             non-public addresses.
         allow_networks: CIDRs whose addresses are allowed even when not public.
+        allow_ports: the ports such an allow-listed, non-public address may be fetched on.
         max_redirects: redirects followed before giving up.
         resolver: host -> IP strings; blocking, run in a thread; default getaddrinfo.
         transport: httpx transport for every request (tests pass httpx.MockTransport).
@@ -88,6 +104,7 @@ class UrlFetcher:
         allowed_content_types: Iterable[str] = DEFAULT_CONTENT_TYPES,
         allow_hosts: Iterable[str] = (),
         allow_networks: Iterable[str] = (),
+        allow_ports: Iterable[int] = (80, 443),
         max_redirects: int = 3,
         resolver: Resolver | None = None,
         transport: httpx.AsyncBaseTransport | None = None,
@@ -116,7 +133,9 @@ class UrlFetcher:
         self._total_timeout_s = total_timeout_s
         self._max_bytes = max_bytes
         self._content_types = frozenset(t.strip().lower() for t in allowed_content_types)
-        self._policy = AddressPolicy.build(allow_hosts=allow_hosts, allow_networks=allow_networks)
+        self._policy = AddressPolicy.build(
+            allow_hosts=allow_hosts, allow_networks=allow_networks, allow_ports=allow_ports
+        )
         self._max_redirects = max_redirects
         self._resolver = resolver or resolve_host
         self._transport = transport
@@ -148,26 +167,46 @@ class UrlFetcher:
             "allowed_content_types",
             "allow_hosts",
             "allow_networks",
+            "allow_ports",
             "max_redirects",
         )
         kwargs = {n: getattr(settings, n) for n in names if getattr(settings, n, None) is not None}
         return cls(**kwargs, resolver=resolver, transport=transport)
 
-    async def fetch(self, url: str, *, field: str) -> bytes:
+    async def fetch(self, url: str, *, field: str, deadline: float | None = None) -> bytes:
         """Return the body at url; errors name the request field.
 
+        ``deadline`` (``time.monotonic()``) is the request's: the fetch ends there when that
+        comes before ``total_timeout_s``.
+
         Raises:
-            ForbiddenURL: bad scheme, credentials in the URL, refused address, too many
-                redirects.
+            ForbiddenURL: bad scheme, credentials in the URL, refused address or port, a
+                redirect to something that is not an http(s) URL, too many redirects.
             FetchTimeout: resolution, connect, a read or the whole fetch took too long.
+            DeadlineExceeded: the request's deadline came first.
             PayloadTooLarge: the body is over max_bytes.
             FetchError: anything else (unresolvable host, HTTP error status, wrong content
                 type, broken connection).
         """
+        limit_s = self._total_timeout_s
+        by_deadline = False
+        if deadline is not None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise DeadlineExceeded(
+                    f"{field}: the request's deadline passed before the fetch", field=field
+                )
+            by_deadline = remaining < limit_s
+            limit_s = min(limit_s, remaining)
         try:
-            async with asyncio.timeout(self._total_timeout_s):
+            async with asyncio.timeout(limit_s):
                 return await self._follow(url, field=field)
         except TimeoutError:
+            if by_deadline:
+                raise DeadlineExceeded(
+                    f"{field}: the request's deadline (timeout_ms) passed while fetching the URL",
+                    field=field,
+                ) from None
             raise FetchTimeout(
                 f"{field}: fetching the URL took longer than {self._total_timeout_s:g} s",
                 field=field,
@@ -182,8 +221,11 @@ class UrlFetcher:
                 return location
             try:
                 target = _parse_url(str(target.join(location)), field=field)
-            except httpx.InvalidURL as exc:
-                raise FetchError(f"{field}: bad redirect location: {exc}", field=field) from None
+            except (httpx.InvalidURL, TypeError, ValueError):
+                raise ForbiddenURL(
+                    f"{field}: the server redirected to {echo(location)}, not an http(s) URL",
+                    field=field,
+                ) from None
         raise ForbiddenURL(f"{field}: more than {self._max_redirects} redirects", field=field)
 
     async def _checked_addresses(self, url: httpx.URL, *, field: str) -> list[IPAddress]:
@@ -191,9 +233,11 @@ class UrlFetcher:
         host = url.raw_host.decode("ascii")
         literal = parse_ip(host)
         addresses = [literal] if literal is not None else await self._resolve(host, field=field)
+        port = url.port or (443 if url.scheme == "https" else 80)
         for ip in addresses:
-            reason = self._policy.refusal(host, ip)
+            reason = self._policy.refusal(host, ip, port)
             if reason is not None:
+                log.info("refused a fetch of %s (%s:%d): %s", host, ip, port, reason)
                 raise ForbiddenURL(f"{field}: {reason}", field=field)
         return addresses
 
@@ -210,9 +254,8 @@ class UrlFetcher:
         try:
             return await self._get(url, addresses[-1], field=field)
         except _ConnectFailed as exc:
-            raise FetchError(
-                f"{field}: could not connect to {url.host}: {exc.__cause__}", field=field
-            ) from None
+            log.info("no connection to %s (%s): %s", url.host, addresses, exc.__cause__)
+            raise FetchError(f"{field}: could not connect to {url.host}", field=field) from None
 
     async def _resolve(self, host: str, *, field: str) -> list[IPAddress]:
         try:
@@ -221,7 +264,8 @@ class UrlFetcher:
         except TimeoutError:
             raise FetchTimeout(f"{field}: resolving {host} timed out", field=field) from None
         except (OSError, UnicodeError, ValueError) as exc:
-            raise FetchError(f"{field}: could not resolve {host}: {exc}", field=field) from None
+            log.info("could not resolve %s: %s", host, exc)
+            raise FetchError(f"{field}: could not resolve {host}", field=field) from None
         addresses = [parse_ip(str(a)) for a in answers]
         if not addresses:
             raise FetchError(f"{field}: {host} has no addresses", field=field)
@@ -261,8 +305,19 @@ class UrlFetcher:
             raise FetchTimeout(
                 f"{field}: {host} timed out ({type(exc).__name__})", field=field
             ) from None
+        except httpx.InvalidURL:
+            # httpx parses a redirect's Location itself (for ``next_request``) and refuses
+            # what is not a URL it can follow: data:, javascript:, mailto:, ...
+            raise ForbiddenURL(
+                f"{field}: {host} redirected to something that is not an http(s) URL",
+                field=field,
+            ) from None
         except httpx.HTTPError as exc:
-            raise FetchError(f"{field}: fetching from {host} failed: {exc}", field=field) from None
+            # the message can carry the address connected to: logged, not returned
+            log.info("fetching from %s (%s) failed: %s", host, ip, exc)
+            raise FetchError(
+                f"{field}: fetching from {host} failed ({type(exc).__name__})", field=field
+            ) from None
 
     async def _read(self, response: httpx.Response, *, field: str) -> bytes | str:
         status = response.status_code
@@ -276,7 +331,7 @@ class UrlFetcher:
         media_type = response.headers.get("Content-Type", "").split(";")[0].strip().lower()
         if media_type not in self._content_types:
             raise FetchError(
-                f"{field}: content type {media_type or '(none)'!r} is not one of "
+                f"{field}: content type {echo(media_type or '(none)')} is not one of "
                 f"{sorted(self._content_types)}",
                 field=field,
             )
@@ -299,11 +354,12 @@ class UrlFetcher:
 def _parse_url(url: str, *, field: str) -> httpx.URL:
     try:
         parsed = httpx.URL(url)
-    except (httpx.InvalidURL, TypeError) as exc:
-        raise ForbiddenURL(f"{field}: not a valid URL: {exc}", field=field) from None
+    except (httpx.InvalidURL, TypeError, ValueError) as exc:
+        raise ForbiddenURL(f"{field}: not a valid URL: {echo(str(exc))}", field=field) from None
     if parsed.scheme not in ("http", "https"):
         raise ForbiddenURL(
-            f"{field}: scheme {parsed.scheme!r} is not allowed (http or https only)", field=field
+            f"{field}: scheme {echo(parsed.scheme)} is not allowed (http or https only)",
+            field=field,
         )
     if not parsed.host:
         raise ForbiddenURL(f"{field}: the URL has no host", field=field)

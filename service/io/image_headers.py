@@ -27,6 +27,9 @@ _JPEG_SOF = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
 _JPEG_STANDALONE = frozenset({0x01, *range(0xD0, 0xD8)})
 _JPEG_SOS = 0xDA
 _JPEG_EOI = b"\xff\xd9"
+# Real files have a few dozen segments before the scan; a crafted one of a million tiny
+# segments would keep this loop busy for a second.
+_JPEG_MAX_SEGMENTS = 4096
 
 
 class HeaderError(ValueError):
@@ -90,7 +93,11 @@ def _read_png_header(data: bytes) -> ImageHeader:
 def _read_jpeg_header(data: bytes) -> ImageHeader:
     pos = 2
     header: ImageHeader | None = None
+    segments = 0
     while pos < len(data):
+        segments += 1
+        if segments > _JPEG_MAX_SEGMENTS:
+            raise HeaderError(f"JPEG has more than {_JPEG_MAX_SEGMENTS} segments before its scan")
         if data[pos] != 0xFF:
             raise HeaderError(f"corrupt JPEG (no marker at byte {pos})")
         while pos < len(data) and data[pos] == 0xFF:  # fill bytes may precede a marker

@@ -15,11 +15,26 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from service.errors import CameraError, DepthError, ImageDecodeError, PayloadTooLarge
+from service.errors import CameraError, DepthError, ImageDecodeError, PayloadTooLarge, echo
 from service.io.camera import Camera, parse_camera
 from service.io.image_headers import HeaderError, ImageHeader, read_header, sniff_format
 
-__all__ = ["Camera", "DepthImage", "decode_depth", "decode_rgb", "parse_camera"]
+__all__ = [
+    "Camera",
+    "DepthImage",
+    "decode_depth",
+    "decode_rgb",
+    "decoded_bytes",
+    "parse_camera",
+]
+
+# Depth beyond this is no sensor reading: it is treated as invalid (0), like NaN, so that a
+# finite but absurd value (1e35 m) never reaches the solvers.
+MAX_DEPTH_MM = 1e6
+# Peak bytes per pixel while decoding (what the decode budget reserves): RGB is decoded as BGR
+# and copied once to RGB; depth holds the decoded samples, two float32 maps and masks.
+RGB_BYTES_PER_PIXEL = 6
+DEPTH_BYTES_PER_PIXEL = 12  # plus the bytes of one decoded sample (2 for PNG, 4-8 for .npy)
 
 # Keep the pixels as stored (no EXIF rotation): intrinsics are calibrated for the sensor
 # layout, and the header size checked first must be the size decoded. Colour images are
@@ -90,7 +105,8 @@ def decode_depth(
         depth_scale_mm: millimetres per PNG depth unit (BOP's depth_scale); unused for .npy.
 
     Returns:
-        DepthImage with depth_mm float32 (H, W); NaN, Inf and negative values become 0.
+        DepthImage with depth_mm float32 (H, W); NaN, Inf, negative values and values over
+        ``MAX_DEPTH_MM`` become 0.
 
     Raises:
         DepthError: wrong format, dtype, channel count or shape; corrupt data.
@@ -125,7 +141,8 @@ def decode_depth(
             f"{expected_hw[0]}x{expected_hw[1]}",
             field=field,
         )
-    depth_mm[~np.isfinite(depth_mm) | (depth_mm < 0)] = 0.0
+    with np.errstate(invalid="ignore"):
+        depth_mm[~(depth_mm >= 0) | (depth_mm > MAX_DEPTH_MM)] = 0.0  # NaN fails >= 0
     depth_mm.setflags(write=False)
     return DepthImage(depth_mm=depth_mm, source=source)
 
@@ -162,7 +179,8 @@ def _imdecode(
         pixels = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     except (cv2.error, ValueError, MemoryError) as exc:
         raise error(
-            f"{field}: could not decode {header.format.upper()}: {exc}", field=field
+            f"{field}: could not decode {header.format.upper()}: {echo(str(exc), 200)}",
+            field=field,
         ) from None
     if pixels is None:
         raise error(f"{field}: corrupt or truncated {header.format.upper()}", field=field)
@@ -194,18 +212,50 @@ def _decode_png16(data: bytes, *, field: str, max_pixels: int) -> np.ndarray:
     return units
 
 
-def _load_npy_depth(data: bytes, *, field: str, max_pixels: int) -> np.ndarray:
+def _npy_header(data: bytes) -> tuple[tuple[int, ...], np.dtype]:
+    """Shape and dtype from a ``.npy`` header; raises (numpy's many types) when malformed."""
     buf = io.BytesIO(data)
+    version = np.lib.format.read_magic(buf)
+    if version == (1, 0):
+        shape, _fortran, dtype = np.lib.format.read_array_header_1_0(buf)
+    elif version == (2, 0):
+        shape, _fortran, dtype = np.lib.format.read_array_header_2_0(buf)
+    else:
+        raise ValueError(f"unsupported .npy version {version}")
+    return tuple(shape), np.dtype(dtype)
+
+
+def decoded_bytes(rgb: bytes, depth: bytes | None, *, max_pixels: int) -> int:
+    """The peak memory decoding these images will take, read from their headers alone.
+
+    An image whose header cannot be read, or that is over ``max_pixels``, counts 0: the
+    decoder refuses it by that same header before inflating anything.
+    """
+    total = 0
     try:
-        version = np.lib.format.read_magic(buf)
-        if version == (1, 0):
-            shape, _fortran, dtype = np.lib.format.read_array_header_1_0(buf)
-        elif version == (2, 0):
-            shape, _fortran, dtype = np.lib.format.read_array_header_2_0(buf)
+        pixels = read_header(bytes(rgb)).pixels
+        total += RGB_BYTES_PER_PIXEL * pixels if pixels <= max_pixels else 0
+    except HeaderError:
+        pass
+    if depth is None:
+        return total
+    try:
+        if sniff_format(depth) == "npy":
+            shape, dtype = _npy_header(depth)
+            pixels, sample = math.prod(shape), dtype.itemsize
         else:
-            raise ValueError(f"unsupported .npy version {version}")
+            header = read_header(bytes(depth))
+            pixels, sample = header.pixels, max(1, header.bit_depth // 8) * header.channels
+    except Exception:  # malformed: refused by the decoder, which says why
+        return total
+    return total + ((DEPTH_BYTES_PER_PIXEL + sample) * pixels if pixels <= max_pixels else 0)
+
+
+def _load_npy_depth(data: bytes, *, field: str, max_pixels: int) -> np.ndarray:
+    try:
+        shape, dtype = _npy_header(data)
     except Exception as exc:  # numpy raises ValueError, SyntaxError, EOFError, ... on bad headers
-        raise DepthError(f"{field}: corrupt .npy header: {exc}", field=field) from None
+        raise DepthError(f"{field}: corrupt .npy header: {echo(str(exc))}", field=field) from None
     if dtype.kind != "f" or dtype.itemsize not in (4, 8):
         raise DepthError(
             f"{field}: .npy depth must be float32 or float64 metres, got {dtype}", field=field
@@ -221,5 +271,5 @@ def _load_npy_depth(data: bytes, *, field: str, max_pixels: int) -> np.ndarray:
     try:
         depth_m = np.load(io.BytesIO(data), allow_pickle=False)
     except Exception as exc:  # truncated data: ValueError / EOFError
-        raise DepthError(f"{field}: corrupt .npy: {exc}", field=field) from None
+        raise DepthError(f"{field}: corrupt .npy: {echo(str(exc))}", field=field) from None
     return np.asarray(depth_m)

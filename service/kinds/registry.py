@@ -32,6 +32,7 @@ from service.kinds.solve import (
     solve_nocs,
     solve_vectorfield,
 )
+from service.kinds.ssd import detections_from_ssd
 from service.store.manifest import ModelManifest
 
 Role = Literal["detector", "pose"]
@@ -106,6 +107,27 @@ def _check_yolov8_head(m: ModelManifest, path: str) -> None:
         )
 
 
+def _check_ssd_outputs(m: ModelManifest, path: str) -> None:
+    """``box_deltas`` and ``anchors`` hold 4 numbers per anchor, ``class_logits`` one per class,
+    and all three the same anchors."""
+    shapes = {t.name: t.shape for t in m.outputs}
+    want = {"box_deltas": 4, "anchors": 4, "class_logits": len(m.classes)}
+    for name, last in want.items():
+        if shapes[name][2] not in (-1, last):
+            raise ManifestError(
+                f"output {name!r} axis 2 is {shapes[name][2]}, expected {last}",
+                path=path,
+                field=f"outputs.{name}.shape",
+            )
+    anchors = {shapes[n][1] for n in want} - {-1}
+    if len(anchors) > 1:
+        raise ManifestError(
+            f"box_deltas, class_logits and anchors disagree on the anchor count: {anchors}",
+            path=path,
+            field="outputs",
+        )
+
+
 _IMAGES = {"images": 4}
 _CROP = {"image": 4}
 _CROP_POINTS = {"image": 4, "points": 3}
@@ -123,6 +145,12 @@ KINDS: Mapping[str, DetectorKind | PoseKind] = {
             name="end2end",
             contract=Contract(_IMAGES, {"boxes": 3, "scores": 2, "labels": 2}),
             decode=detections_from_end2end,
+        ),
+        DetectorKind(
+            name="ssd",
+            contract=Contract(_IMAGES, {"box_deltas": 3, "class_logits": 3, "anchors": 3}),
+            decode=detections_from_ssd,
+            check_manifest=_check_ssd_outputs,
         ),
         PoseKind(
             name="keypoints2d",

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.errors import DegenerateInput, InferenceError
+from service.geometry.cuboid import fit_cuboid, scale_from_depth
 from service.geometry.densepose import average_poses, select_best_pose
 from service.geometry.pnp import PnPResult, solve_pnp_ransac, solve_pnp_uncertainty
 from service.geometry.rigid import RigidFit, fit_rigid_ransac
@@ -33,6 +34,8 @@ class CropContext:
     depth_mm: np.ndarray | None = None  # (H, W) float32, 0 = invalid
     pts_centred_m: np.ndarray | None = None  # (N, 3) the points given to the model, minus c
     centroid_m: np.ndarray | None = None  # (3,) c, camera frame
+    # category-level objects: the request's size along the object's scale axis, metres
+    size_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,9 @@ class Solution:
     reprojection_error_px: float | None = None
     fit_rmse_mm: float | None = None
     size_m: tuple[float, float, float] | None = None
+    # the box the pose's cuboid is drawn with, when the solver estimated it (category level);
+    # None: the object's own box_mm
+    box_mm: dict[str, float] | None = None
 
 
 def _get(outputs: dict[str, np.ndarray], name: str, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -96,11 +102,20 @@ def _from_fit(
 
 
 def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``keypoints`` (K, 2) crop-normalised, ``confidence`` (K,) -> weighted PnP-RANSAC + LM."""
+    """``keypoints`` (K, 2) crop-normalised, ``confidence`` (K,) -> weighted PnP-RANSAC + LM;
+    for a category-level object, the cuboid fit of :func:`solve_category_cuboid`."""
     k = len(ctx.obj.keypoints_mm)
     kp = _get(outputs, "keypoints", (k, 2))
     conf = np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
+    if float(conf.mean()) < ctx.solver.min_keypoint_confidence:
+        raise DegenerateInput(
+            f"keypoint confidence {float(conf.mean()):.3f} is under the pipeline's "
+            f"{ctx.solver.min_keypoint_confidence}",
+            field="confidence",
+        )
     uv_px = ctx.window.to_image_px(kp)
+    if ctx.obj.scale_axis is not None:
+        return solve_category_cuboid(uv_px, conf, ctx)
     res = solve_pnp_ransac(
         ctx.obj.keypoints_mm,
         uv_px,
@@ -111,6 +126,43 @@ def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
     )
     confidence = float(conf[res.inlier_mask].mean()) * res.num_inliers / k
     return _from_pnp(res, confidence, "pnp_ransac_lm")
+
+
+def solve_category_cuboid(uv_px: np.ndarray, conf: np.ndarray, ctx: CropContext) -> Solution:
+    """A category-level object's 9 box keypoints (image px) -> pose, proportions and scale.
+
+    The cuboid fit (``service.geometry.cuboid``) gives the box up to one factor; the factor
+    comes from the request's ``size_m`` (the method says ``+request_size``), else from the depth
+    image (``+depth_scale``), else from the object's typical box (``+default_size``). The
+    object frame is the box's (origin at its centre).
+    """
+    obj, axis = ctx.obj, ctx.obj.scale_axis
+    if axis is None or len(uv_px) != 9:
+        raise DegenerateInput("a category-level object needs 9 box keypoints", field="keypoints")
+    fit = fit_cuboid(uv_px, ctx.K, obj.box_size_mm, fixed_axis=axis)
+    factor, how = 1.0, "default_size"
+    if ctx.size_m is not None:
+        factor, how = ctx.size_m * 1000.0 / float(fit.size_mm[axis]), "request_size"
+    elif ctx.depth_mm is not None:
+        try:
+            factor, _ = scale_from_depth(fit, ctx.depth_mm, ctx.K)
+            how = "depth_scale"
+        except DegenerateInput:
+            pass  # too little depth on the box: the typical size
+    fit = fit.scaled(factor)
+    size = fit.size_mm
+    box = {f"min_{a}": -size[i] / 2 for i, a in enumerate("xyz")}
+    box |= {f"size_{a}": float(size[i]) for i, a in enumerate("xyz")}
+    return Solution(
+        fit.R_cam_from_box,
+        fit.t_cam_from_box_mm,
+        _clip01(float(conf.mean())),
+        f"cuboid_epnp_lm+{how}",
+        len(uv_px),
+        reprojection_error_px=fit.reprojection_error_px,
+        size_m=(float(size[0]) / 1000.0, float(size[1]) / 1000.0, float(size[2]) / 1000.0),
+        box_mm=box,
+    )
 
 
 def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:

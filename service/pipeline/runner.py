@@ -5,12 +5,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from service.batching.worker import BatchWorker, ItemTiming
-from service.errors import DepthError, GeometryError, InputError
+from service.errors import DeadlineExceeded, DepthError, GeometryError, InputError
 from service.geometry.backproject import backproject_depth, sample_points
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
 from service.kinds.registry import pose_kind
@@ -36,6 +37,25 @@ ICP_MAX_OBSERVED = 3000
 
 
 @dataclass(frozen=True)
+class GivenBox:
+    """A detection given with the request: image pixels, and the object id it shows."""
+
+    box_xyxy: tuple[float, float, float, float]
+    object_id: int
+
+
+# the detector's timing of a request that gave its own boxes: no call
+NO_DETECTOR_CALL = ItemTiming(batch_size=0, queue_wait_ms=0.0, compute_ms=0.0)
+
+
+def given_detections(boxes: tuple[GivenBox, ...]) -> tuple[Detections, list[int]]:
+    """The caller's boxes as detections of score 1 (class index i = box i), and their ids."""
+    xyxy = np.array([b.box_xyxy for b in boxes], dtype=np.float64).reshape(-1, 4)
+    n = len(boxes)
+    return Detections(xyxy, np.ones(n), np.arange(n, dtype=np.int64)), [b.object_id for b in boxes]
+
+
+@dataclass(frozen=True)
 class PoseQuery:
     """A decoded request: image, intrinsics, options, and its deadline (``time.monotonic``)."""
 
@@ -47,9 +67,26 @@ class PoseQuery:
     min_confidence: float = 0.0
     max_detections: int = 50
     refine: str = "none"
+    boxes: tuple[GivenBox, ...] | None = None  # the caller's detections: the detector is skipped
+    size_m: float | None = None  # category-level objects: size along the scale axis, metres
 
 
 PoseEstimate = Pose  # one estimated pose (service.poses)
+
+
+def check_deadline(deadline: float, stage: str) -> None:
+    """``DeadlineExceeded`` when ``deadline`` (``time.monotonic``) has passed before ``stage``."""
+    if time.monotonic() > deadline:
+        raise DeadlineExceeded(f"the request's deadline passed before {stage}")
+
+
+def _finite(pose: Pose) -> bool:
+    """Every number of the pose is finite (extreme inputs can make a solver emit NaN)."""
+    numbers = (pose.R_cam_from_obj, pose.t_cam_from_obj_m, pose.quaternion_xyzw, pose.cuboid_px)
+    scalars = (pose.confidence, pose.solver.reprojection_error_px, *(pose.size_m or ()))
+    return all(bool(np.all(np.isfinite(a))) for a in numbers) and all(
+        v is None or np.isfinite(v) for v in scalars
+    )
 
 
 @dataclass
@@ -115,7 +152,12 @@ class PosePipeline:
         return DetectorJob(self._det_norm.to_chw(boxed), lb, (rgb.shape[0], rgb.shape[1]))
 
     # -- stage 2: crops for the pose model ---------------------------------------------------
-    def crops(self, q: PoseQuery, det: Detections) -> list[_Crop]:
+    def crops(
+        self, q: PoseQuery, det: Detections, object_ids: list[int] | None = None
+    ) -> list[_Crop]:
+        """Crops of the detections, best-scored first; ``object_ids`` gives each detection's
+        object (the caller's boxes: they are not capped by ``max_instances``), else the
+        detector's class index does."""
         pm = self.pose_model.manifest
         pre = pm.preprocess
         size = pre.input_size[0]
@@ -125,11 +167,13 @@ class PosePipeline:
         for i in np.argsort(-det.scores, kind="stable"):
             if len(crops) >= q.max_detections:
                 break
-            oid = det_classes[int(det.class_idx[i])]
+            check_deadline(q.deadline, "cropping the detections")
+            given = object_ids is not None
+            oid = object_ids[i] if object_ids is not None else det_classes[int(det.class_idx[i])]
             if (q.objects is not None and oid not in q.objects) or oid not in pm.classes:
                 continue
             cap = self.max_instances.get(oid)
-            if cap is not None and taken.get(oid, 0) >= cap:
+            if cap is not None and not given and taken.get(oid, 0) >= cap:
                 continue
             score = float(det.scores[i])
             if score < q.min_confidence:
@@ -161,6 +205,7 @@ class PosePipeline:
                 depth_mm=q.depth_mm,
                 pts_centred_m=pts_centred,
                 centroid_m=centroid,
+                size_m=q.size_m,
             )
             row = pm.classes.index(oid)
             job = PoseJob(image=image, points=pts_centred, class_row=row)
@@ -175,6 +220,7 @@ class PosePipeline:
         poses: list[PoseEstimate] = []
         solve_s = refine_s = 0.0
         for crop, out in zip(crops, outputs, strict=True):
+            check_deadline(q.deadline, "solving the poses")
             t0 = time.perf_counter()
             try:
                 sol = self._solve(out, crop.ctx)
@@ -211,8 +257,8 @@ class PosePipeline:
             if confidence < q.min_confidence:
                 continue
             pose = self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K)
-            if not np.all(np.isfinite(pose.cuboid_px)):  # part of the box behind the camera
-                log.debug("dropped a pose of object %d behind the camera", crop.object_id)
+            if not _finite(pose):  # part of the box behind the camera, or a solver's NaN
+                log.debug("dropped a non-finite pose of object %d", crop.object_id)
                 continue
             poses.append(pose)
         return poses, solve_s * 1000.0, refine_s * 1000.0
@@ -229,7 +275,7 @@ class PosePipeline:
         K: np.ndarray,
     ) -> PoseEstimate:
         obj = crop.ctx.obj
-        cuboid = project_points(box_keypoints_mm(obj.box_mm), R, t_mm, K)
+        cuboid = project_points(box_keypoints_mm(sol.box_mm or obj.box_mm), R, t_mm, K)
         return PoseEstimate(
             object_id=obj.id,
             object_name=obj.name,
@@ -260,16 +306,23 @@ class PosePipeline:
             raise DepthError("refine=icp needs a depth image", field="depth")
         if q.refine not in ("none", "icp"):
             raise InputError(f"refine must be 'none' or 'icp', got {q.refine!r}", field="refine")
-        # announce this request to both stages so their batches wait for it, and only for it
-        with self.detector_worker.incoming() as det_in, self.pose_worker.incoming() as pose_in:
-            t_pre = time.perf_counter()
-            job = await asyncio.to_thread(self.detector_job, q.rgb)
-            pre_ms = (time.perf_counter() - t_pre) * 1000.0
-            det, det_t = await self.detector_worker.submit(
-                job, deadline=q.deadline, incoming=det_in
-            )
+        check_deadline(q.deadline, "the detector")
+        # announce this request to both stages so their batches wait for it, and only for it;
+        # with the caller's boxes the detector is skipped
+        det_announce = nullcontext() if q.boxes is not None else self.detector_worker.incoming()
+        with det_announce as det_in, self.pose_worker.incoming() as pose_in:
+            object_ids = None
+            if q.boxes is None:
+                t_pre = time.perf_counter()
+                job = await asyncio.to_thread(self.detector_job, q.rgb)
+                pre_ms = (time.perf_counter() - t_pre) * 1000.0
+                det, det_t = await self.detector_worker.submit(
+                    job, deadline=q.deadline, incoming=det_in
+                )
+            else:
+                (det, object_ids), det_t, pre_ms = given_detections(q.boxes), NO_DETECTOR_CALL, 0.0
             t_crop = time.perf_counter()
-            crops = await asyncio.to_thread(self.crops, q, det)
+            crops = await asyncio.to_thread(self.crops, q, det, object_ids)
             crop_ms = (time.perf_counter() - t_crop) * 1000.0
             pose_results: list[
                 tuple[dict[str, np.ndarray], ItemTiming]

@@ -6,7 +6,14 @@ import json
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from service.errors import ManifestError
 
@@ -97,6 +104,9 @@ class SolverSettings(_Strict):
     icp_iterations: int = Field(default=30, ge=1)
     min_mask_pixels: int = Field(default=20, ge=3)
     nocs_inlier_m: float = Field(default=0.02, gt=0)
+    # keypoints2d: a crop whose mean keypoint confidence is below this gives no pose (Objectron:
+    # its presence score, which MediaPipe thresholds at 0.1)
+    min_keypoint_confidence: float = Field(default=0.0, ge=0, le=1)
 
 
 class PipelineManifest(_Strict):
@@ -107,6 +117,9 @@ class PipelineManifest(_Strict):
     detector: str
     pose_model: str
     object_set: str
+    # where the models come from and under which licence, for people (GET /v1/models)
+    source: str = ""
+    licence: str = ""
     # detections kept per object and image: an integer, or null for the object set's
     # ``max_instances`` of each object (unlimited where it gives none)
     max_instances_per_object: int | None = Field(default=None, ge=1)
@@ -116,6 +129,14 @@ class PipelineManifest(_Strict):
 class ContinuousSymmetry(_Strict):
     axis: tuple[float, float, float]
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+class CategoryLevel(_Strict):
+    """Marks an object as a category (any cup): ``box_mm`` is a typical box, centred on the
+    origin; the solver estimates the proportions from the image and the scale from depth, the
+    request's ``size_m`` (the side along ``scale_axis``) or else ``box_mm``'s side along it."""
+
+    scale_axis: Literal["x", "y", "z"] = "y"
 
 
 class ObjectEntry(_Strict):
@@ -129,6 +150,7 @@ class ObjectEntry(_Strict):
     points: str | None = None
     # at most this many instances in one image (LM-O: 1); the pipeline keeps the best-scored
     max_instances: int | None = Field(default=None, ge=1)
+    category_level: CategoryLevel | None = None
 
     @field_validator("box_mm")
     @classmethod
@@ -138,6 +160,18 @@ class ObjectEntry(_Strict):
         if missing:
             raise ValueError(f"missing {', '.join(missing)}")
         return box
+
+    @model_validator(mode="after")
+    def _category_box_centred(self) -> ObjectEntry:
+        if self.category_level is not None:
+            for a in "xyz":
+                size, lo = self.box_mm[f"size_{a}"], self.box_mm[f"min_{a}"]
+                if size <= 0 or abs(lo + size / 2) > 1e-6 * size:
+                    raise ValueError(
+                        "a category-level object's box_mm is centred on the origin "
+                        f"(min_{a} = -size_{a} / 2) with positive sides"
+                    )
+        return self
 
     @field_validator("symmetries_discrete")
     @classmethod

@@ -24,6 +24,14 @@ class ObjectModel:
     symmetries_continuous: tuple[dict[str, list[float]], ...]
     pts_obj_mm: np.ndarray | None = field(default=None, repr=False)  # (P, 3) float32
     max_instances: int | None = None  # how many can be in one image (None: any number)
+    # category-level objects (any cup): the box side (0 x, 1 y, 2 z) whose length sets the
+    # scale; None for an object known exactly (docs/model-contracts.md, "Category-level")
+    scale_axis: int | None = None
+
+    @property
+    def box_size_mm(self) -> np.ndarray:
+        """(3,) float64 side lengths of ``box_mm`` along x, y, z."""
+        return np.array([self.box_mm[f"size_{a}"] for a in "xyz"], dtype=np.float64)
 
     @property
     def symmetric(self) -> bool:
@@ -103,5 +111,10 @@ def load_object_set(folder: Path) -> ObjectSet:
             ),
             pts_obj_mm=pts,
             max_instances=entry.max_instances,
+            scale_axis=(
+                "xyz".index(entry.category_level.scale_axis)
+                if entry.category_level is not None
+                else None
+            ),
         )
     return ObjectSet(name=manifest.name, objects=objects)

@@ -175,3 +175,37 @@ def end2end_detector(
     return constant_model(
         path, {"images": ["B", 3, h, w]}, {"boxes": boxes, "scores": scores, "labels": labels}
     )
+
+
+def ssd_detector(
+    path: Path,
+    input_hw: tuple[int, int],
+    boxes_in_xyxy: np.ndarray,
+    class_idx: list[int],
+    num_classes: int,
+    *,
+    score: float = 0.9,
+    anchors: int = 16,
+) -> Path:
+    """The ``ssd`` kind's outputs: one anchor per given box (exactly its box, zero deltas) with
+    the class logit of ``score``, the rest tiny anchors with hopeless logits."""
+    h, w = input_hw
+    table = np.tile(np.array([[w / 2, h / 2, 1.0, 1.0]], np.float32), (anchors, 1))
+    logits = np.full((anchors, num_classes), -12.0, np.float32)
+    deltas = np.zeros((anchors, 4), np.float32)
+    for a, (box, c) in enumerate(zip(boxes_in_xyxy, class_idx, strict=True)):
+        x1, y1, x2, y2 = box
+        table[a] = [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
+        logits[a, c] = np.log(score / (1.0 - score))
+    # a second anchor per box, shifted and scaled through the deltas: NMS keeps the first
+    for a, c in enumerate(class_idx):
+        b = len(class_idx) + a
+        if b < anchors:
+            table[b] = table[a]
+            deltas[b] = [0.05, -0.05, np.log(1.1), np.log(0.95)]
+            logits[b, c] = np.log(0.8 / 0.2)
+    return constant_model(
+        path,
+        {"images": ["B", 3, h, w]},
+        {"box_deltas": deltas, "class_logits": logits, "anchors": table},
+    )

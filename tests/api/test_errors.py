@@ -171,7 +171,7 @@ async def test_url_to_loopback_is_refused(client: httpx.AsyncClient, scenario: S
 
 
 async def test_unknown_route_is_a_problem(client: httpx.AsyncClient) -> None:
-    assert_problem(await client.get("/v2/nothing"), 404)
+    assert_problem(await client.get("/v9/nothing"), 404)  # /v2 is the inference protocol
     assert_problem(await client.get("/v1/models/nope"), 404)
 
 
@@ -207,7 +207,9 @@ async def test_full_queue_is_503_with_retry_after(scenario: Scenario) -> None:
     gate = threading.Event()
     app = create_app(
         make_settings(
-            scenario.store, batching={"warmup": False, "queue_size": 1, "max_batch_size": 1}
+            scenario.store,
+            batching={"warmup": False, "queue_size": 1, "max_batch_size": 1},
+            limits={"max_detections": 1},  # a queue of 1 crop holds any one request
         ),
         session_factory=slow_factory(0.0, gate),
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import logging
 import os
 import shutil
 import threading
@@ -127,7 +128,10 @@ async def _raw_request(
     return messages
 
 
-async def test_a_client_that_goes_away_has_its_queued_crops_dropped(scenario: Scenario) -> None:
+async def test_a_client_that_goes_away_has_its_queued_crops_dropped(
+    scenario: Scenario, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO)
     factory, made = counting_factory(POSE_2D, hold_calls=1)
     app = create_app(
         make_settings(scenario.store, batching={"warmup": False, "max_batch_size": 1}),
@@ -151,8 +155,15 @@ async def test_a_client_that_goes_away_has_its_queued_crops_dropped(scenario: Sc
         made[POSE_2D].gate.set()
         first = await busy
     assert first.status_code == 200
-    assert messages[0]["status"] == 504  # nobody reads it; what matters is what did not run
+    assert messages[0]["status"] == 499  # nobody reads it; what matters is what did not run
     assert made[POSE_2D].calls == 1 and made[POSE_2D].rows == 1
+    # its own outcome in the metrics, not a 504; logged at info, not as an error
+    text = app.state.metrics.render().decode()
+    assert 'sextant_requests_total{route="/v1/pose",status="499"} 1.0' in text
+    assert 'status="504"' not in text
+    gone_records = [r for r in caplog.records if "went away" in r.getMessage()]
+    assert gone_records and all(r.levelname == "INFO" for r in gone_records)
+    assert not [r for r in caplog.records if r.levelname == "ERROR"]
 
 
 def _broken_store(scenario: Scenario, root: Path, mode: str) -> Path:

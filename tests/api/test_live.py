@@ -7,6 +7,7 @@ import shutil
 import signal
 import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import httpx
@@ -78,3 +79,47 @@ def test_bad_store_exits_non_zero(tmp_path: Path) -> None:
     proc = start_server(tmp_path, free_port())
     assert proc.wait(60) != 0
     assert b"manifest.json" in read_log(proc)
+
+
+class _HangingImages(BaseHTTPRequestHandler):
+    def do_GET(self) -> None:  # noqa: N802 - the stdlib's name
+        time.sleep(8)  # longer than the shutdown grace
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+def test_a_request_still_running_when_the_grace_ends_gets_a_problem(
+    scenario: Scenario,
+) -> None:
+    images = ThreadingHTTPServer(("127.0.0.1", 0), _HangingImages)
+    images.daemon_threads = True
+    threading.Thread(target=images.serve_forever, daemon=True).start()
+    image_port = images.server_address[1]
+    proc = start_server(
+        scenario.store,
+        free_port(),
+        SEXTANT_SHUTDOWN_GRACE_S="1",
+        SEXTANT_BATCHING__WARMUP="false",
+        SEXTANT_FETCH__ALLOW_NETWORKS='["127.0.0.0/8"]',
+        SEXTANT_FETCH__ALLOW_PORTS=f"[{image_port}]",
+    )
+    try:
+        wait_ready(proc)
+        results: list[httpx.Response] = []
+        body = {"rgb_url": f"http://127.0.0.1:{image_port}/x.png", "camera": scenario.camera}
+        request = threading.Thread(
+            target=lambda: results.append(httpx.post(proc.url + "/v1/pose", json=body, timeout=15))
+        )
+        request.start()
+        wait_in_flight(proc.url, at_least=2)
+        proc.send_signal(signal.SIGTERM)
+        request.join(15)
+        assert proc.wait(20) == 0
+        (r,) = results
+        assert r.status_code == 503 and r.headers["content-type"] == "application/problem+json"
+        assert r.json()["type"] == "/problems/shutting-down" and "retry-after" in r.headers
+    finally:
+        stop(proc)
+        images.shutdown()
+        images.server_close()

@@ -41,6 +41,8 @@ async def test_models_lists_pipelines_models_and_objects(client: httpx.AsyncClie
             "diameter_mm": p["objects"][0]["diameter_mm"],
             "symmetric": False,
             "max_instances": None,
+            "scale_axis": None,
+            "default_size_m": None,
         }
     ]
 

@@ -105,3 +105,26 @@ def test_large_image_matches_a_direct_reference() -> None:
     )
     np.testing.assert_array_equal(uv, np.stack([uu, vv], 1))
     np.testing.assert_allclose(pts, ref, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("skew", [0.0, 2.5])
+def test_full_frame_points_equal_those_with_pixels(skew: float) -> None:
+    """``backproject_depth`` skips the pixel coordinates; its points are exactly those of
+    ``backproject_depth_with_pixels`` (and a direct reference), over many row bands."""
+    rng = np.random.default_rng(5)
+    d = rng.integers(300, 2000, (480, 640)).astype(np.uint16)
+    d[rng.random(d.shape) < 0.25] = 0
+    d[200:260] = 0
+    mask = rng.random(d.shape) < 0.9
+    K = K_LMO.copy()
+    K[0, 1] = skew
+    pts = backproject_depth(d, K, 1.0, mask=mask)
+    ref, uv = backproject_depth_with_pixels(d, K, 1.0, mask=mask)
+    assert pts.dtype == np.float32 and pts.flags.c_contiguous
+    np.testing.assert_array_equal(pts, ref)
+    vv, uu = np.nonzero((d > 0) & mask)
+    np.testing.assert_array_equal(uv, np.stack([uu, vv], 1))
+    z = d[vv, uu] / 1000.0
+    y = (vv - K[1, 2]) / K[1, 1]
+    x = (uu - K[0, 2] - skew * y) / K[0, 0]
+    np.testing.assert_allclose(pts, np.stack([x * z, y * z, z], 1), rtol=1e-5, atol=1e-6)

@@ -2,10 +2,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
-from service.geometry.icp import refine_icp
+from service.geometry.icp import _NearestCache, refine_icp
+from service.geometry.normals import estimate_normals
 from service.geometry.transforms import rotation_angle_deg
 
 
@@ -97,3 +99,53 @@ def test_errors() -> None:
         refine_icp(model, observed, R, t, trim_fraction=1.0)
     with pytest.raises(ShapeError):
         refine_icp(model[:, :2], observed, R, t)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_point_to_plane_is_accurate_and_converges_in_few_iterations(seed: int) -> None:
+    """3 deg and 5 mm off, 0.5 mm noise, a different sampling of the surface than the model's:
+    point-to-plane lands within 0.25 deg and 0.15 mm (point-to-point kept a ~0.2 deg / 0.2 mm
+    bias here) and meets the 1e-3 mm tolerance within 20 iterations (it needed 20-35 and more)."""
+    _, model, R, t, observed = _scene(10 + seed, 0.5)
+    dR = Rotation.from_rotvec(np.radians(3.0) * np.array([0.6, -0.64, 0.48])).as_matrix()
+    res = refine_icp(model, observed, dR @ R, t + [3.0, -2.0, 3.0], iterations=50)
+    assert rotation_angle_deg(res.R, R) < 0.25
+    assert np.linalg.norm(res.t_mm - t) < 0.15
+    assert res.converged and res.iterations <= 20
+
+
+def test_given_normals_are_used_as_estimated_ones() -> None:
+    """Normals passed in (e.g. computed once per object) give the result of estimating them;
+    their sign does not matter."""
+    _, model, R, t, observed = _scene(4, 0.5)
+    dR = Rotation.from_rotvec([0.02, -0.01, 0.015]).as_matrix()
+    normals = estimate_normals(model)
+    flip = np.where(np.arange(len(model)) % 2 == 0, 1.0, -1.0)[:, None]
+    a = refine_icp(model, observed, dR @ R, t + 2.0)
+    b = refine_icp(model, observed, dR @ R, t + 2.0, normals_model=normals * flip)
+    np.testing.assert_allclose(b.R, a.R, atol=1e-9)
+    np.testing.assert_allclose(b.t_mm, a.t_mm, atol=1e-9)
+    assert (a.iterations, a.fitness) == (b.iterations, b.fitness)
+    with pytest.raises(ShapeError):
+        refine_icp(model, observed, R, t, normals_model=normals[:-1])
+
+
+def test_nearest_cache_answers_as_a_fresh_query() -> None:
+    """The cache of the k nearest observed points (re-queried only where they may have changed)
+    returns exactly what a KD-tree query returns, as the points move by small and large steps."""
+    rng = np.random.default_rng(7)
+    observed = _blob(3000, 7) + rng.normal(0, 0.5, (3000, 3))
+    tree = cKDTree(observed)
+    cache = _NearestCache(observed, tree, 5.0, 3)
+    X = _blob(800, 8)
+    X[:20] += 30.0  # some points with no observed point within the bound
+    for step in (0.0, 0.05, 0.2, 0.01, 1.0, 3.0, 0.1):
+        X = X + rng.normal(0, step, X.shape)
+        dist, partners = cache.partners(X)
+        d_ref, nn_ref = tree.query(X, k=3, distance_upper_bound=5.0)
+        np.testing.assert_allclose(dist, d_ref[:, 0], rtol=1e-12)
+        ok = np.isfinite(d_ref)
+        w = np.where(ok, 1.0 / (np.where(ok, d_ref, 0.0) ** 2 + (5e-6) ** 2), 0.0)
+        some = ok[:, 0]
+        ref = (observed[np.where(ok, nn_ref, 0)] * w[..., None]).sum(axis=1)[some]
+        np.testing.assert_allclose(partners[some], ref / w[some].sum(axis=1)[:, None], rtol=1e-9)

@@ -7,7 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
+from service.geometry import pnp as pnp_module
 from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
+from service.geometry.reprojection import rotations, sq_errors_batch
 from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
 from tests.geometry.conftest import APE_BOX_MM, K_LMO, project, random_pose
 
@@ -172,3 +174,104 @@ def test_uncertainty_pnp_with_init_and_bad_covariances() -> None:
         solve_pnp_uncertainty(KP, uv, cov[:, :1], K_LMO)
     with pytest.raises(DegenerateInput):
         solve_pnp_uncertainty(KP, uv, -cov, K_LMO, init=init)
+
+
+def _realistic_keypoints(
+    seed: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """9 box keypoints as a keypoint model gives them: 2 px noise on 7, the other 2 moved
+    20-60 px, with confidences 0.6-1.0 on the 7 and 0.1-0.4 on the 2."""
+    rng = np.random.default_rng(seed)
+    R, t = random_pose(seed, 650.0)
+    uv = project(KP, R, t, K_LMO) + rng.normal(0, 2.0, (9, 2))
+    out = rng.choice(9, 2, replace=False)
+    direction = rng.normal(size=(2, 2))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    uv[out] += direction * rng.uniform(20.0, 60.0, (2, 1))
+    w = rng.uniform(0.6, 1.0, 9)
+    w[out] = rng.uniform(0.1, 0.4, 2)
+    return R, t, uv, w, out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_confident_keypoints_seed_the_solve(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two gross outliers with low confidence: the top-confidence seed finds the 7 inliers
+    without a single RANSAC sample, and the answer is the one full RANSAC gives."""
+    R, t, uv, w, out = _realistic_keypoints(seed)
+    full = solve_pnp_ransac(KP, uv, K_LMO, weights=w, seed_accept_ratio=2.0)
+
+    def no_sampling(*args: object) -> None:
+        raise AssertionError("RANSAC sampled minimal sets")
+
+    monkeypatch.setattr(pnp_module, "_minimal_poses", no_sampling)
+    res = solve_pnp_ransac(KP, uv, K_LMO, weights=w)
+    assert not res.inlier_mask[out].any() and res.num_inliers == 7
+    np.testing.assert_array_equal(res.inlier_mask, full.inlier_mask)
+    assert rotation_angle_deg(res.R_cam_from_obj, full.R_cam_from_obj) < 1e-3
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 6.0  # 2 px noise on 7 box corners
+    assert np.linalg.norm(res.t_cam_from_obj_mm - t) < 0.05 * 650.0
+
+
+def test_ransac_with_three_point_samples_finds_the_inliers() -> None:
+    """Uninformative confidences and 3 outliers of 9: the seeds do not reach the acceptance
+    ratio, and RANSAC (AP3P samples, local optimisation) finds the 6 inliers."""
+    rng = np.random.default_rng(21)
+    R, t = random_pose(21, 650.0)
+    uv = project(KP, R, t, K_LMO) + rng.normal(0, 1.0, (9, 2))
+    out = np.array([1, 4, 6])
+    uv[out] += [[40.0, -25.0], [-30.0, 35.0], [25.0, 30.0]]
+    res = solve_pnp_ransac(KP, uv, K_LMO, weights=np.full(9, 0.5), reprojection_px=6.0)
+    assert res.num_inliers == 6 and not res.inlier_mask[out].any()
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 3.0
+
+
+def test_skewed_camera_is_exact() -> None:
+    """OpenCV's solvers and projectPoints ignore K[0, 1]; the solve must not."""
+    R, t = random_pose(13)
+    K = K_LMO.copy()
+    K[0, 1] = 4.0
+    rng = np.random.default_rng(13)
+    P = rng.uniform(-60, 60, (12, 3))
+    res = solve_pnp_ransac(P, project(P, R, t, K), K)
+    assert res.num_inliers == 12 and res.reprojection_error_px < 1e-6
+    np.testing.assert_allclose(res.R_cam_from_obj, R, atol=1e-7)
+    np.testing.assert_allclose(res.t_cam_from_obj_mm, t, atol=1e-5)
+
+
+def test_refined_pose_is_a_weighted_least_squares_optimum() -> None:
+    """At the refined pose the weighted reprojection error is stationary: no small rotation or
+    translation of the pose lowers it (cross-check of the LM against a direct evaluation)."""
+    R, t, uv, w, out = _realistic_keypoints(3)
+    res = solve_pnp_ransac(KP, uv, K_LMO, weights=w)
+    m = res.inlier_mask
+
+    def cost(R_: np.ndarray, t_: np.ndarray) -> float:
+        e = project(KP[m], R_, t_, K_LMO) - uv[m]
+        return float((w[m] * (e * e).sum(axis=1)).sum())
+
+    best = cost(res.R_cam_from_obj, res.t_cam_from_obj_mm)
+    for axis in np.eye(3):
+        for sign in (-1.0, 1.0):
+            dR = cv2.Rodrigues(sign * 1e-4 * axis)[0]
+            assert cost(dR @ res.R_cam_from_obj, res.t_cam_from_obj_mm) > best
+            assert cost(res.R_cam_from_obj, res.t_cam_from_obj_mm + sign * 0.01 * axis) > best
+
+
+def test_batched_scoring_matches_per_pose_projection() -> None:
+    rng = np.random.default_rng(5)
+    rvecs = rng.normal(size=(7, 3))
+    rvecs[0] = 0.0
+    Rs = rotations(rvecs)
+    for rv, Rb in zip(rvecs, Rs, strict=True):
+        np.testing.assert_allclose(Rb, cv2.Rodrigues(rv)[0], atol=1e-12)
+    ts = np.column_stack([rng.uniform(-50, 50, (7, 2)), rng.uniform(300, 900, 7)])
+    ts[3, 2] = -500.0  # behind the camera
+    K = K_LMO.copy()
+    K[0, 1] = 2.0
+    P, uv = rng.uniform(-60, 60, (9, 3)), rng.uniform(0, 640, (9, 2))
+    e2 = sq_errors_batch(P, uv, K, Rs, ts)
+    for h in range(7):
+        X = P @ Rs[h].T + ts[h]
+        ref = ((project(P, Rs[h], ts[h], K) - uv) ** 2).sum(axis=1)
+        ref[X[:, 2] <= 0] = np.inf
+        np.testing.assert_allclose(e2[h], ref, rtol=1e-9)

@@ -16,8 +16,17 @@ from urllib.parse import parse_qs, urlparse
 
 import httpx
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from service.errors import FetchError, FetchTimeout, ForbiddenURL, PayloadTooLarge
+from service.errors import (
+    DeadlineExceeded,
+    FetchError,
+    FetchTimeout,
+    ForbiddenURL,
+    PayloadTooLarge,
+    SextantError,
+)
 from service.io.fetch import UrlFetcher
 
 PNG = b"\x89PNG\r\n\x1a\n" + b"\x00" * 200  # the fetcher does not decode: any bytes do
@@ -119,16 +128,18 @@ async def test_non_public_ip_literals_are_forbidden(url: str, reason: str) -> No
 async def test_obfuscated_loopback_is_caught_after_resolution() -> None:
     # "2130706433" is 127.0.0.1 to getaddrinfo; the real resolver answers it offline.
     fetcher = UrlFetcher(transport=httpx.MockTransport(_png_response))
-    with pytest.raises(ForbiddenURL, match="loopback"):
+    with pytest.raises(ForbiddenURL, match="2130706433 is not a public address"):
         await fetcher.fetch("http://2130706433/x.png", field="rgb_url")
 
 
 async def test_a_name_with_any_private_address_is_forbidden() -> None:
     table = {"images.example.com": [PUBLIC_IP, "10.1.2.3"]}
     fetcher, seen = _mock_fetcher(_png_response, table)
-    with pytest.raises(ForbiddenURL, match="10.1.2.3"):
+    with pytest.raises(ForbiddenURL, match="images.example.com is not a public address") as info:
         await fetcher.fetch("http://images.example.com/x.png", field="rgb_url")
     assert seen == []
+    # what the name resolved to stays in the log: the client learns nothing of the network
+    assert "10.1.2.3" not in info.value.detail and "private" not in info.value.detail
 
 
 async def test_allow_lists_admit_private_addresses() -> None:
@@ -167,9 +178,9 @@ async def test_redirect_to_the_metadata_service_is_refused() -> None:
 async def test_redirect_to_a_name_resolving_private_is_refused() -> None:
     table = {"images.example.com": [PUBLIC_IP], "intranet.corp": ["172.16.0.9"]}
     fetcher, seen = _mock_fetcher(_redirecting({"/x.png": "http://intranet.corp/"}), table)
-    with pytest.raises(ForbiddenURL, match="172.16.0.9"):
+    with pytest.raises(ForbiddenURL, match="intranet.corp is not a public address") as info:
         await fetcher.fetch("http://images.example.com/x.png", field="rgb_url")
-    assert len(seen) == 1
+    assert len(seen) == 1 and "172.16" not in info.value.detail
 
 
 async def test_every_hop_is_resolved_again() -> None:
@@ -288,6 +299,91 @@ async def test_a_slow_drip_body_hits_the_total_timeout() -> None:
         await fetcher.fetch("http://images.example.com/x", field="f")
 
 
+async def test_the_request_deadline_ends_the_fetch_before_its_own_timeout() -> None:
+    async def hang(request: httpx.Request) -> httpx.Response:
+        await asyncio.sleep(30)
+        return _png_response(request)
+
+    fetcher = UrlFetcher(
+        resolver=_resolver({"images.example.com": [PUBLIC_IP]}),
+        transport=httpx.MockTransport(hang),
+        read_timeout_s=20,
+        total_timeout_s=20,
+    )
+    t0 = time.monotonic()
+    with pytest.raises(DeadlineExceeded, match="deadline") as info:
+        await fetcher.fetch("http://images.example.com/x", field="rgb_url", deadline=t0 + 0.3)
+    assert 0.25 < time.monotonic() - t0 < 2.0
+    assert info.value.field == "rgb_url"
+    with pytest.raises(DeadlineExceeded):  # already past: nothing is sent
+        await fetcher.fetch("http://images.example.com/x", field="f", deadline=t0)
+    # a later deadline leaves the fetch's own limit in charge (and its error)
+    short = UrlFetcher(
+        resolver=_resolver({"images.example.com": [PUBLIC_IP]}),
+        transport=httpx.MockTransport(hang),
+        total_timeout_s=0.2,
+    )
+    with pytest.raises(FetchTimeout):
+        await short.fetch("http://images.example.com/x", field="f", deadline=t0 + 60)
+
+
+_LOCATIONS = [
+    "data:,hi",
+    "javascript:alert(1)",
+    "mailto:a@b",
+    "urn:isbn:1",
+    "a:b",
+    "gopher://x/",
+    "file:///etc/passwd",
+    "ftp://x",
+    "https:",
+    "http://[::1",
+    "::",
+    "\x00",
+    "http://" + "a" * 70_000,
+]
+
+
+@pytest.mark.parametrize("location", _LOCATIONS)
+async def test_a_redirect_anywhere_but_http_is_a_refusal(location: str) -> None:
+    fetcher, seen = _mock_fetcher(_redirecting({"/x.png": location}))
+    with pytest.raises(FetchError) as info:
+        await fetcher.fetch("http://images.example.com/x.png", field="rgb_url")
+    assert info.value.field == "rgb_url" and len(info.value.detail) < 300
+    assert len(seen) == 1
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, database=None)
+@given(
+    location=st.text(st.characters(blacklist_categories=("Cs",)), max_size=80).map(str.encode)
+    | st.binary(max_size=80)
+)
+async def test_any_location_header_is_followed_or_refused_never_raised(location: bytes) -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/x.png":
+            return httpx.Response(302, headers=[(b"Location", location)])
+        return _png_response(request)
+
+    fetcher, _ = _mock_fetcher(handler, max_redirects=1)
+    try:
+        assert await fetcher.fetch("http://images.example.com/x.png", field="f") == PNG
+    except SextantError as exc:
+        assert exc.field == "f" and len(exc.detail) < 300
+
+
+async def test_errors_do_not_carry_what_the_remote_sent_unbounded() -> None:
+    def html(request: httpx.Request) -> httpx.Response:
+        return httpx.Response(200, headers={"Content-Type": "text/" + "x" * 5000}, content=b"")
+
+    fetcher, _ = _mock_fetcher(html)
+    with pytest.raises(FetchError, match="content type") as info:
+        await fetcher.fetch("http://images.example.com/x", field="f")
+    assert len(info.value.detail) < 300
+    with pytest.raises(ForbiddenURL) as bad:
+        await fetcher.fetch("x" * 10_000 + "://images.example.com/", field="f")
+    assert len(bad.value.detail) < 300
+
+
 class _Settings:
     connect_timeout_s = 1.0
     read_timeout_s = 1.0
@@ -367,30 +463,49 @@ LOCAL = _resolver({"localhost": ["127.0.0.1"], "images.local": ["127.0.0.2", "12
 
 
 async def test_local_server_is_refused_by_default(server_port: int) -> None:
-    for url in (
-        f"http://127.0.0.1:{server_port}/img.png",
-        f"http://localhost:{server_port}/img.png",
-    ):
-        with pytest.raises(ForbiddenURL, match="loopback"):
-            await UrlFetcher(resolver=LOCAL).fetch(url, field="rgb_url")
+    with pytest.raises(ForbiddenURL, match="127.0.0.1 is not a public address .loopback"):
+        await UrlFetcher(resolver=LOCAL).fetch(
+            f"http://127.0.0.1:{server_port}/img.png", field="rgb_url"
+        )
+    with pytest.raises(ForbiddenURL, match="localhost is not a public address$"):
+        await UrlFetcher(resolver=LOCAL).fetch(
+            f"http://localhost:{server_port}/img.png", field="rgb_url"
+        )
 
 
 async def test_local_server_is_reached_when_allow_listed(server_port: int) -> None:
-    by_net = UrlFetcher(allow_networks=["127.0.0.0/8"])
+    ports = {"allow_ports": [server_port]}
+    by_net = UrlFetcher(allow_networks=["127.0.0.0/8"], **ports)
     assert await by_net.fetch(f"http://127.0.0.1:{server_port}/img.png", field="f") == PNG
-    by_host = UrlFetcher(allow_hosts=["localhost"], resolver=LOCAL)
+    by_host = UrlFetcher(allow_hosts=["localhost"], resolver=LOCAL, **ports)
     assert await by_host.fetch(f"http://localhost:{server_port}/img.png", field="f") == PNG
+
+
+async def test_an_allow_listed_host_is_allowed_on_the_listed_ports_only(server_port: int) -> None:
+    # the allow-list opens a private host for its image server, not for every service on it
+    by_net = UrlFetcher(allow_networks=["127.0.0.0/8"])  # default ports: 80, 443
+    with pytest.raises(ForbiddenURL, match=f"port {server_port} is not one"):
+        await by_net.fetch(f"http://127.0.0.1:{server_port}/img.png", field="rgb_url")
+    by_host = UrlFetcher(allow_hosts=["localhost"], resolver=LOCAL, allow_ports=[server_port + 1])
+    with pytest.raises(ForbiddenURL, match=f"port {server_port} is not one") as info:
+        await by_host.fetch(f"http://localhost:{server_port}/img.png", field="rgb_url")
+    assert "127.0.0.1" not in info.value.detail
+    # public addresses are not limited: the rule is for what only the allow-list opens
+    public, _ = _mock_fetcher(_png_response)
+    assert await public.fetch("http://images.example.com:8080/x.png", field="f") == PNG
+    with pytest.raises(ValueError, match="allow_ports"):
+        UrlFetcher(allow_ports=[0])
 
 
 async def test_refused_address_falls_back_to_the_next_checked_one(server_port: int) -> None:
     # images.local answers 127.0.0.2 first, where nothing listens on this port.
-    fetcher = UrlFetcher(allow_networks=["127.0.0.0/8"], resolver=LOCAL)
+    fetcher = UrlFetcher(allow_networks=["127.0.0.0/8"], resolver=LOCAL, allow_ports=[server_port])
     assert await fetcher.fetch(f"http://images.local:{server_port}/img.png", field="f") == PNG
 
 
 async def test_local_redirects(server_port: int) -> None:
     base = f"http://localhost:{server_port}"
-    fetcher = UrlFetcher(allow_hosts=["localhost"], resolver=LOCAL)
+    fetcher = UrlFetcher(allow_hosts=["localhost"], resolver=LOCAL, allow_ports=[server_port])
     same_host = f"{base}/redirect?to={base}/img.png"
     assert await fetcher.fetch(same_host, field="f") == PNG
     to_ip = f"{base}/redirect?to=http://127.0.0.1:{server_port}/img.png"
@@ -403,7 +518,7 @@ async def test_local_redirects(server_port: int) -> None:
 
 async def test_local_byte_cap_content_type_and_timeout(server_port: int) -> None:
     base = f"http://127.0.0.1:{server_port}"
-    allowed = {"allow_networks": ["127.0.0.1/32"]}
+    allowed = {"allow_networks": ["127.0.0.1/32"], "allow_ports": [server_port]}
     with pytest.raises(PayloadTooLarge):
         await UrlFetcher(max_bytes=100_000, **allowed).fetch(f"{base}/big", field="f")
     assert (
@@ -450,11 +565,13 @@ async def test_https_verifies_the_name_while_connecting_to_the_ip(tls_server: tu
     port, cert, server_names = tls_server
     trust = ssl.create_default_context(cafile=str(cert))
     resolver = _resolver({"images.test": ["127.0.0.1"], "other.test": ["127.0.0.1"]})
-    fetcher = UrlFetcher(allow_networks=["127.0.0.0/8"], resolver=resolver, verify=trust)
+    fetcher = UrlFetcher(
+        allow_networks=["127.0.0.0/8"], resolver=resolver, verify=trust, allow_ports=[port]
+    )
     assert await fetcher.fetch(f"https://images.test:{port}/img.png", field="f") == PNG
     assert server_names[-1] == "images.test"
     with pytest.raises(FetchError, match="other.test"):
         await fetcher.fetch(f"https://other.test:{port}/img.png", field="f")
-    untrusting = UrlFetcher(allow_networks=["127.0.0.0/8"], resolver=resolver)
+    untrusting = UrlFetcher(allow_networks=["127.0.0.0/8"], resolver=resolver, allow_ports=[port])
     with pytest.raises(FetchError):
         await untrusting.fetch(f"https://images.test:{port}/img.png", field="f")

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import time
+
 import cv2
 import numpy as np
 import pytest
@@ -62,3 +64,12 @@ def test_header_of_a_bomb_is_read_without_its_data() -> None:
 def test_malformed_headers(data: bytes) -> None:
     with pytest.raises(HeaderError):
         read_header(data)
+
+
+def test_a_jpeg_of_countless_tiny_segments_is_refused_quickly() -> None:
+    segments = b"\xff\xfe\x00\x02" * 100_000  # empty comments
+    data = b"\xff\xd8" + segments + b"\xff\xd9"
+    t0 = time.perf_counter()
+    with pytest.raises(HeaderError, match="segments"):
+        read_header(data)
+    assert time.perf_counter() - t0 < 0.5

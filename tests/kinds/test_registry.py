@@ -12,7 +12,7 @@ import pytest
 from service.kinds.registry import KINDS, DetectorKind, Kind
 from service.store.contracts import keypoint_count
 from service.store.loader import load_model, onnx_session_factory
-from service.testing.onnx_graphs import end2end_detector
+from service.testing.onnx_graphs import end2end_detector, ssd_detector
 from service.testing.stores import DET_INPUT, Scenario, detection_box
 
 FACTORY = onnx_session_factory(1, 1)
@@ -22,7 +22,8 @@ DOC = Path(__file__).parents[2] / "docs/model-contracts.md"
 @pytest.fixture(scope="module")
 def fixture_models(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Kind -> folder of a fixture model of that kind: the fixture store's models, plus its
-    detector rebuilt in the end-to-end form (as tests/api/test_end2end_detector.py does)."""
+    detector rebuilt in the end-to-end form (as tests/api/test_end2end_detector.py does) and in
+    the ssd form (as tests/kinds/test_ssd.py does)."""
     e2e = tmp_path_factory.mktemp("kinds") / "det-end2end"
     box_in, _ = detection_box()
     end2end_detector(e2e / "1/model.onnx", DET_INPUT, box_in[None], [0])
@@ -37,8 +38,20 @@ def fixture_models(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory)
         ],
     )
     (e2e / "manifest.json").write_text(json.dumps(manifest))
+    ssd = e2e.parent / "det-ssd"
+    ssd_detector(ssd / "1/model.onnx", DET_INPUT, box_in[None], [0], 1)
+    manifest.update(
+        name=ssd.name,
+        kind="ssd",
+        outputs=[
+            {"name": "box_deltas", "shape": [-1, 16, 4], "dtype": "float32"},
+            {"name": "class_logits", "shape": [-1, 16, 1], "dtype": "float32"},
+            {"name": "anchors", "shape": [-1, 16, 4], "dtype": "float32"},
+        ],
+    )
+    (ssd / "manifest.json").write_text(json.dumps(manifest))
     folders: dict[str, Path] = {}
-    for folder in [*sorted((scenario.store / "models").iterdir()), e2e]:
+    for folder in [*sorted((scenario.store / "models").iterdir()), e2e, ssd]:
         kind = json.loads((folder / "manifest.json").read_text())["kind"]
         folders.setdefault(kind, folder)
     return folders

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -49,10 +50,10 @@ def test_defaults_come_from_the_limits(runtime: Runtime, scenario: Scenario) -> 
         PoseOptions(),
         limits=LIMITS,
         pipeline=runtime.pipeline("test-keypoints2d"),
-        arrived=100.0,
+        arrived=(arrived := time.monotonic()),
     )
     q = built.query
-    assert q.deadline == pytest.approx(100.0 + 2.0)
+    assert q.deadline == pytest.approx(arrived + 2.0)
     assert q.max_detections == 5 and q.objects is None and q.refine == "none"
     assert q.min_confidence == 0.0 and q.depth_mm is None
     assert q.rgb.shape == (480, 640, 3) and q.rgb.dtype == np.uint8
@@ -71,10 +72,10 @@ def test_options_reach_the_query(runtime: Runtime, scenario: Scenario) -> None:
         opts,
         limits=LIMITS,
         pipeline=runtime.pipeline("test-keypoints3d"),
-        arrived=10.0,
+        arrived=(arrived := time.monotonic()),
     ).query
     assert q.objects == frozenset({7}) and q.max_detections == 2 and q.refine == "icp"
-    assert q.min_confidence == 0.25 and q.deadline == pytest.approx(13.0)
+    assert q.min_confidence == 0.25 and q.deadline == pytest.approx(arrived + 3.0)
     assert q.depth_mm is not None and q.depth_mm.shape == (480, 640)
     depth = cv2.imdecode(np.frombuffer(scenario.depth_png, np.uint8), cv2.IMREAD_UNCHANGED)
     np.testing.assert_allclose(q.depth_mm, depth.astype(np.float32))  # depth_scale 1 mm/unit
@@ -148,7 +149,11 @@ def test_options_are_checked_before_any_image_is_decoded(runtime: Runtime) -> No
 
 
 def test_images_and_camera_are_checked(runtime: Runtime, scenario: Scenario) -> None:
-    kw = {"limits": LIMITS, "pipeline": runtime.pipeline("test-keypoints2d"), "arrived": 0.0}
+    kw = {
+        "limits": LIMITS,
+        "pipeline": runtime.pipeline("test-keypoints2d"),
+        "arrived": time.monotonic(),
+    }
     _raises(
         ImageDecodeError, "rgb", build_query, b"junk", None, scenario.camera, PoseOptions(), **kw
     )
