@@ -37,6 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from service.errors import SolverFailed  # noqa: E402
 from service.geometry.normals import estimate_normals  # noqa: E402
 from service.geometry.transforms import box_keypoints_mm, matrix_from_quat_xyzw  # noqa: E402
+from service.testing.keypoints import keypoint_model_output  # noqa: E402
 
 # the modules whose solvers are timed; --against REV loads their versions at a git revision
 SOLVER_MODULES = {"pnp": "solve_pnp_ransac", "rigid": ("kabsch", "fit_rigid_ransac"),
@@ -99,21 +100,14 @@ def bench_pnp(S: SimpleNamespace) -> Callable[[], object]:
 
 
 def pnp_outlier_scenes(count: int = 32) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """``count`` fixed scenes of 9 box keypoints: 2 px Gaussian noise on 7 of them, the other 2
-    moved 20-60 px in a random direction; confidences 0.6-1.0 on the 7 and 0.1-0.4 on the 2 (a
-    keypoint model is least sure where it is wrong). ``(pts_obj_mm, uv_px, weights)`` each."""
+    """``count`` fixed scenes of 9 box keypoints as a keypoint model gives them, 2 of them wrong
+    (``service.testing.keypoints``). ``(pts_obj_mm, uv_px, weights)`` each."""
     kp = box_keypoints_mm(BOX)
     scenes = []
     for seed in range(count):
         rng = np.random.default_rng(100 + seed)
         R, t = _pose(100 + seed)
-        uv = _project(kp, R, t) + rng.normal(0, 2.0, (9, 2))
-        out = rng.choice(9, 2, replace=False)
-        direction = rng.normal(size=(2, 2))
-        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-        uv[out] += direction * rng.uniform(20.0, 60.0, (2, 1))
-        w = rng.uniform(0.6, 1.0, 9)
-        w[out] = rng.uniform(0.1, 0.4, 2)
+        uv, w, _ = keypoint_model_output(_project(kp, R, t), rng)
         scenes.append((kp, uv, w))
     return scenes
 

@@ -11,7 +11,6 @@ service's stages through ``DirectPipeline`` (see ``naive_app.py``).
 
 # no `from __future__ import annotations`: LitServe reads decode_request's annotation at runtime
 
-import argparse
 import json
 import sys
 import time
@@ -24,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import litserve as ls  # noqa: E402
 from fastapi import HTTPException  # noqa: E402
 
-from benchmarks.naive_app import DirectPipeline, poses_json  # noqa: E402
+from benchmarks.naive_app import DirectPipeline, baseline_parser, poses_json  # noqa: E402
 from service.api.problems import status_for  # noqa: E402
 from service.errors import SextantError  # noqa: E402
 
@@ -81,11 +80,7 @@ class PoseLitAPI(ls.LitAPI):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--store", type=Path, default=Path("model_store"))
-    ap.add_argument("--pipeline", default=None)
-    ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8091)
+    ap = baseline_parser(__doc__.splitlines()[0], port=8091)
     ap.add_argument("--max-batch-size", type=int, default=8)
     ap.add_argument("--batch-timeout-ms", type=float, default=2.0)
     args = ap.parse_args()

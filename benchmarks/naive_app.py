@@ -154,15 +154,20 @@ def create_naive_app(store: Path, pipeline: str | None = None) -> FastAPI:
     return app
 
 
-def main() -> None:
-    import uvicorn
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def baseline_parser(description: str, port: int) -> argparse.ArgumentParser:
+    """The options of both baseline servers (this one and ``litserve_app.py``)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--store", type=Path, default=Path("model_store"))
     ap.add_argument("--pipeline", default=None)
     ap.add_argument("--host", default="127.0.0.1")
-    ap.add_argument("--port", type=int, default=8090)
-    args = ap.parse_args()
+    ap.add_argument("--port", type=int, default=port)
+    return ap
+
+
+def main() -> None:
+    import uvicorn
+
+    args = baseline_parser(__doc__.splitlines()[0], port=8090).parse_args()
     app = create_naive_app(args.store, args.pipeline)
     uvicorn.run(app, host=args.host, port=args.port, log_level="warning", access_log=False)
 

@@ -3,17 +3,20 @@ small copy of the LM-O object data in tests/data/lmo."""
 
 from __future__ import annotations
 
+import json
+import shutil
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 
 from service.api.app import create_app
 from service.settings import Settings
-from service.testing.stores import Scenario, build_store
+from service.testing.stores import Scenario, build_store, write_detector
 
 LMO_TEST_DIR = Path(__file__).resolve().parent / "data" / "lmo"
 
@@ -42,6 +45,31 @@ async def running_client(app: Any) -> AsyncIterator[httpx.AsyncClient]:
         transport = httpx.ASGITransport(app=app, raise_app_exceptions=False)
         async with httpx.AsyncClient(transport=transport, base_url="http://sextant.test") as c:
             yield c
+
+
+def store_with_detector(scenario: Scenario, root: Path, kind: str) -> Path:
+    """A copy of the fixture store (at ``root/store``) with its detector in ``kind``'s form."""
+    store = root / "store"
+    shutil.copytree(scenario.store, store)
+    write_detector(store / "models/det", kind)
+    return store
+
+
+async def the_scene_pose(store: Path, scenario: Scenario) -> dict[str, Any]:
+    """The one pose an app on ``store`` answers for the scene, checked against the true pose."""
+    async with running_client(create_app(make_settings(store))) as c:
+        r = await c.post(
+            "/v1/pose",
+            files={"rgb": ("a.png", scenario.rgb_png, "image/png")},
+            data={"camera": json.dumps(scenario.camera)},
+        )
+    assert r.status_code == 200, r.text
+    (pose,) = r.json()["poses"]
+    np.testing.assert_allclose(
+        np.array(pose["translation_m"]) * 1000, scenario.t_cam_from_obj_mm, atol=1.0
+    )
+    np.testing.assert_allclose(pose["bbox_xyxy"], scenario.box_xyxy, atol=0.01)
+    return pose
 
 
 @pytest.fixture

@@ -182,11 +182,16 @@ def convert_tflite(tflite: Path, work: Path) -> onnx.ModelProto:
     return onnx.load(str(out))
 
 
+def _servable(raw: onnx.ModelProto) -> onnx.ModelProto:
+    """A converted graph with a dynamic batch axis and its float16 weights stored as float16."""
+    model, _ = store_weights_fp16(make_batch_dynamic(raw))
+    return model
+
+
 def pose_graph(raw: onnx.ModelProto) -> onnx.ModelProto:
     """A converted landmark model as a ``keypoints2d`` model (``image`` -> keypoints, conf)."""
-    model, _ = store_weights_fp16(make_batch_dynamic(raw))
     return wrap_keypoints(
-        model,
+        _servable(raw),
         image_input="input_1",
         landmarks="Identity_1",
         presence="Identity",
@@ -206,9 +211,9 @@ def detector_spec(labels: list[str]) -> dict[str, Any]:
 
 
 def detector_graph(raw: onnx.ModelProto, spec: dict[str, Any]) -> onnx.ModelProto:
-    model, _ = store_weights_fp16(make_batch_dynamic(raw))
+    """The converted SSD detector as an ``ssd`` model (``images`` -> deltas, logits, anchors)."""
     return wrap_ssd(
-        model,
+        _servable(raw),
         image_input="normalized_input_image_tensor",
         box_encodings="raw_outputs/box_encodings",
         class_logits="raw_outputs/class_predictions",
@@ -242,6 +247,18 @@ def _tensor(name: str, shape: list[int]) -> dict[str, Any]:
     return {"name": name, "shape": shape, "dtype": "float32"}
 
 
+def _preprocess(size: int, mean: float, std: float, **extra: float) -> dict[str, Any]:
+    """A manifest's ``preprocess``: RGB scaled to [0, 1], then ``(x - mean) / std``."""
+    return {
+        "input_size": [size, size],
+        "channel_order": "rgb",
+        "scale": 1.0 / 255.0,
+        "mean": [mean] * 3,
+        "std": [std] * 3,
+        **extra,
+    }
+
+
 def pose_manifest(c: Category) -> dict[str, Any]:
     return {
         "name": f"objectron-{c.name}",
@@ -251,14 +268,7 @@ def pose_manifest(c: Category) -> dict[str, Any]:
         "description": f"MediaPipe Objectron {c.name} landmarks: 9 box keypoints of any {c.name}",
         "inputs": [_tensor("image", [-1, 3, POSE_SIZE, POSE_SIZE])],
         "outputs": [_tensor("keypoints", [-1, 1, 9, 2]), _tensor("confidence", [-1, 1, 9])],
-        "preprocess": {
-            "input_size": [POSE_SIZE, POSE_SIZE],
-            "channel_order": "rgb",
-            "scale": 1.0 / 255.0,
-            "mean": [0.0, 0.0, 0.0],
-            "std": [1.0, 1.0, 1.0],
-            "crop_padding": CROP_PADDING,
-        },
+        "preprocess": _preprocess(POSE_SIZE, 0.0, 1.0, crop_padding=CROP_PADDING),
         "classes": [c.object_id],
         "batching": {"max_batch_size": 8, "max_delay_ms": 2.0, "queue_size": 512},
     }
@@ -278,13 +288,7 @@ def detector_manifest(anchors: int) -> dict[str, Any]:
             _tensor("class_logits", [-1, anchors, n]),
             _tensor("anchors", [-1, anchors, 4]),
         ],
-        "preprocess": {
-            "input_size": [DET_SIZE, DET_SIZE],
-            "channel_order": "rgb",
-            "scale": 1.0 / 255.0,
-            "mean": [0.5, 0.5, 0.5],
-            "std": [0.5, 0.5, 0.5],
-        },
+        "preprocess": _preprocess(DET_SIZE, 0.5, 0.5),
         "classes": [c.object_id for c in CATEGORIES],
         "batching": {"max_batch_size": 4, "max_delay_ms": 2.0, "queue_size": 256},
         "postprocess": {"score_threshold": 0.4, "iou_threshold": 0.4, "max_detections": 20},

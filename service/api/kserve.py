@@ -163,10 +163,14 @@ def _status_only(ok: bool) -> Response:
     return Response(status_code=200 if ok else 400)
 
 
-def _versioned(path: str, *, method: str = "GET", **kw: Any) -> Callable[[Any], Any]:
+def _versioned(
+    path: str, *, method: str = "GET", responses: dict[int | str, Any] | None = None, **kw: Any
+) -> Callable[[Any], Any]:
     """Register ``handler(request, name, version)`` at ``/models/{name}/versions/{version}
     {path}`` and, with ``version=None``, at ``/models/{name}{path}`` (the protocol's two
-    spellings), with the same documentation."""
+    spellings), with the same documentation; ``responses`` gain the 404 of a model or version
+    that is not there, which every one of them can answer."""
+    kw["responses"] = {**(responses or {}), **_MODEL_ERRORS}
 
     def register(handler: Any) -> Any:
         async def latest(request: Request, name: str) -> Any:
@@ -210,7 +214,6 @@ async def ready(request: Request) -> Response:
 @_versioned(
     "",
     response_model=ModelMetadata,
-    responses=_MODEL_ERRORS,
     summary="Model metadata: versions, platform, input and output tensors",
 )
 async def model_metadata(request: Request, name: str, version: str | None) -> ModelMetadata:
@@ -227,7 +230,7 @@ async def model_metadata(request: Request, name: str, version: str | None) -> Mo
 @_versioned(
     "/ready",
     response_class=Response,
-    responses={200: {"description": "ready (no body)"}, **_NOT_READY, **_MODEL_ERRORS},
+    responses={200: {"description": "ready (no body)"}, **_NOT_READY},
     summary="Model readiness",
 )
 async def model_ready(request: Request, name: str, version: str | None) -> Response:
@@ -239,7 +242,6 @@ async def model_ready(request: Request, name: str, version: str | None) -> Respo
 @_versioned(
     "/config",
     response_model=ModelConfig,
-    responses=_MODEL_ERRORS,
     summary="Model configuration (Triton's extension): batching and tensors",
 )
 async def model_config(request: Request, name: str, version: str | None) -> ModelConfig:

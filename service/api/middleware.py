@@ -35,17 +35,31 @@ def _header(scope: Scope, name: bytes) -> str | None:
     return None
 
 
-class MetricsMiddleware:
-    """Counts requests by route template and status, times them, stamps ``state.started``."""
+class _HttpMiddleware:
+    """Hands anything but an HTTP request (lifespan events) straight to ``app``; an HTTP request
+    to ``handle``."""
 
-    def __init__(self, app: ASGIApp, metrics: Any) -> None:
+    def __init__(self, app: ASGIApp) -> None:
         self.app = app
-        self.metrics = metrics
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        await self.handle(scope, receive, send)
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        raise NotImplementedError
+
+
+class MetricsMiddleware(_HttpMiddleware):
+    """Counts requests by route template and status, times them, stamps ``state.started``."""
+
+    def __init__(self, app: ASGIApp, metrics: Any) -> None:
+        super().__init__(app)
+        self.metrics = metrics
+
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         started = time.monotonic()
         scope.setdefault("state", {})["started"] = started
         status = 500
@@ -79,16 +93,10 @@ class MetricsMiddleware:
             )
 
 
-class RequestIdMiddleware:
+class RequestIdMiddleware(_HttpMiddleware):
     """Takes a sane ``X-Request-ID`` from the client or makes one; echoes it on the response."""
 
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         given = _header(scope, b"x-request-id")
         rid = given if given and _REQUEST_ID.match(given) else uuid.uuid4().hex
         scope.setdefault("state", {})["request_id"] = rid
@@ -109,7 +117,7 @@ class RequestIdMiddleware:
             request_id_var.reset(token)
 
 
-class LastResortMiddleware:
+class LastResortMiddleware(_HttpMiddleware):
     """Answers, as a problem document, what nothing inside answered: an unhandled exception
     (500) and a request still running when the shutdown grace ends (uvicorn cancels it; 503
     with ``Retry-After`` instead of uvicorn's plain-text 500).
@@ -118,13 +126,7 @@ class LastResortMiddleware:
     request id and are counted with their status like every other response.
     """
 
-    def __init__(self, app: ASGIApp) -> None:
-        self.app = app
-
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         started = False
 
         async def send_observed(message: Message) -> None:
@@ -146,19 +148,16 @@ class LastResortMiddleware:
             await problem_for(exc)(scope, receive, send)
 
 
-class BodyLimitMiddleware:
+class BodyLimitMiddleware(_HttpMiddleware):
     """413 from the Content-Length header, or as soon as the streamed body passes the cap;
     408 when the body has not arrived ``timeout_s`` after the headers."""
 
     def __init__(self, app: ASGIApp, max_bytes: int, timeout_s: float | None = None) -> None:
-        self.app = app
+        super().__init__(app)
         self.max_bytes = max_bytes
         self.timeout_s = timeout_s
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
         length = _header(scope, b"content-length")
         if length is not None and length.isdigit() and int(length) > self.max_bytes:
             await self._reject(scope, receive, send)
@@ -186,27 +185,27 @@ class BodyLimitMiddleware:
                 seen += len(message.get("body", b""))
                 complete = not message.get("more_body", False)
                 if seen > self.max_bytes:
-                    raise PayloadTooLarge(
-                        f"the request body is over the {self.max_bytes}-byte limit", field="body"
-                    )
+                    raise self._too_large()
             return message
 
         await self.app(scope, counted, send)
 
-    async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
-        exc = PayloadTooLarge(
+    def _too_large(self) -> PayloadTooLarge:
+        return PayloadTooLarge(
             f"the request body is over the {self.max_bytes}-byte limit", field="body"
         )
-        response = problem_for(exc)
+
+    async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
+        response = problem_for(self._too_large())
         response.headers["connection"] = "close"
         await response(scope, receive, send)
 
 
-class ApiKeyMiddleware:
+class ApiKeyMiddleware(_HttpMiddleware):
     """``Authorization: Bearer KEY`` or ``X-API-Key: KEY``, compared in constant time."""
 
     def __init__(self, app: ASGIApp, keys: list[str], *, protect_metrics: bool) -> None:
-        self.app = app
+        super().__init__(app)
         self.keys = [k.encode() for k in keys]
         self.open = set(OPEN_PATHS) | (set() if protect_metrics else {"/metrics"})
 
@@ -223,8 +222,8 @@ class ApiKeyMiddleware:
             ok |= hmac.compare_digest(g, k)
         return ok
 
-    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
-        if scope["type"] != "http" or scope["path"] in self.open or self._authorised(scope):
+    async def handle(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["path"] in self.open or self._authorised(scope):
             await self.app(scope, receive, send)
             return
         response = problem_for(Unauthorized("a valid API key is required (Bearer or X-API-Key)"))

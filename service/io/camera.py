@@ -19,6 +19,8 @@ _OPTIONAL = ("depth_scale_mm", "depth_scale", "width", "height")
 # back-projected point at infinity): only values a real camera can have are accepted.
 FOCAL_RANGE_PX = (1.0, 1e7)
 DEPTH_SCALE_RANGE_MM = (1e-4, 1e4)
+_NOT_A_FOCAL_LENGTH = "is not a focal length in pixels ({lo:g}..{hi:g})"
+_NOT_A_DEPTH_SCALE = "mm per unit is outside {lo:g}..{hi:g}"
 
 
 @dataclass(frozen=True)
@@ -67,14 +69,7 @@ def parse_camera(
         raise CameraError(f"{field} is missing {missing}", field=field)
     fx, fy, cx, cy = (_number(mapping, k, field=field) for k in _REQUIRED)
     for key, value in (("fx", fx), ("fy", fy)):
-        if value <= 0:
-            raise CameraError(f"{field}.{key} must be > 0", field=f"{field}.{key}")
-        lo, hi = FOCAL_RANGE_PX
-        if not lo <= value <= hi:
-            raise CameraError(
-                f"{field}.{key} = {value:g} is not a focal length in pixels ({lo:g}..{hi:g})",
-                field=f"{field}.{key}",
-            )
+        _check_range(value, FOCAL_RANGE_PX, f"{field}.{key}", _NOT_A_FOCAL_LENGTH)
     height, width = image_hw
     for key, value, size in (("cx", cx, width), ("cy", cy, height)):
         if not 0 <= value <= size:
@@ -124,12 +119,15 @@ def _depth_scale(mapping: Mapping[str, Any], *, field: str) -> float:
             field=f"{field}.depth_scale_mm",
         )
     scale = values.pop()
-    if scale <= 0:
-        raise CameraError(f"{field}.{given[0]} must be > 0", field=f"{field}.{given[0]}")
-    lo, hi = DEPTH_SCALE_RANGE_MM
-    if not lo <= scale <= hi:
-        raise CameraError(
-            f"{field}.{given[0]} = {scale:g} mm per unit is outside {lo:g}..{hi:g}",
-            field=f"{field}.{given[0]}",
-        )
+    _check_range(scale, DEPTH_SCALE_RANGE_MM, f"{field}.{given[0]}", _NOT_A_DEPTH_SCALE)
     return scale
+
+
+def _check_range(value: float, bounds: tuple[float, float], where: str, outside: str) -> None:
+    """``CameraError`` at ``where`` unless ``value`` is > 0 and within ``bounds``; ``outside``
+    ends the message of a value out of bounds (``{lo}`` and ``{hi}`` are the bounds)."""
+    if value <= 0:
+        raise CameraError(f"{where} must be > 0", field=where)
+    lo, hi = bounds
+    if not lo <= value <= hi:
+        raise CameraError(f"{where} = {value:g} " + outside.format(lo=lo, hi=hi), field=where)

@@ -5,7 +5,7 @@ Boxes stay in the detector's input pixels; the pipeline maps them back through t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -26,12 +26,25 @@ class Detections:
 
 @dataclass(frozen=True)
 class DecodeParams:
-    """A detector manifest's class count and ``postprocess`` thresholds."""
+    """A detector manifest's class count and ``postprocess`` thresholds: the keyword arguments
+    of the decode functions (``end2end`` has no NMS and takes all but ``iou_threshold``)."""
 
     num_classes: int
     score_threshold: float
     iou_threshold: float
     max_detections: int
+
+
+def usable_boxes(boxes_xyxy: np.ndarray, scores: np.ndarray, score_threshold: float) -> np.ndarray:
+    """(N,) bool: a finite score of at least ``score_threshold`` and a finite box
+    ``(N, 4) x1, y1, x2, y2`` of positive width and height."""
+    return (
+        np.isfinite(scores)
+        & (scores >= score_threshold)
+        & np.all(np.isfinite(boxes_xyxy), axis=1)
+        & (boxes_xyxy[:, 2] > boxes_xyxy[:, 0])
+        & (boxes_xyxy[:, 3] > boxes_xyxy[:, 1])
+    )
 
 
 def nms_classwise(
@@ -105,15 +118,7 @@ def decode_end2end(
     labels = labels.reshape(-1).astype(np.int64)
     s = np.clip(scores.astype(np.float64), 0.0, 1.0)
     b = boxes.astype(np.float64)
-    ok = (
-        np.isfinite(s)
-        & (s >= score_threshold)
-        & np.all(np.isfinite(b), axis=1)
-        & (labels >= 0)
-        & (labels < num_classes)
-        & (b[:, 2] > b[:, 0])
-        & (b[:, 3] > b[:, 1])
-    )
+    ok = usable_boxes(b, s, score_threshold) & (labels >= 0) & (labels < num_classes)
     order = np.flatnonzero(ok)[np.argsort(-s[ok], kind="stable")][:max_detections]
     return Detections(b[order], s[order], labels[order])
 
@@ -123,13 +128,7 @@ def detections_from_yolov8(outputs: dict[str, np.ndarray], p: DecodeParams) -> D
     if len(outputs) != 1:
         raise InferenceError(f"a yolov8 detector has one output, got {len(outputs)}")
     (raw,) = outputs.values()
-    return decode_yolov8(
-        raw,
-        num_classes=p.num_classes,
-        score_threshold=p.score_threshold,
-        iou_threshold=p.iou_threshold,
-        max_detections=p.max_detections,
-    )
+    return decode_yolov8(raw, **asdict(p))
 
 
 def detections_from_end2end(outputs: dict[str, np.ndarray], p: DecodeParams) -> Detections:

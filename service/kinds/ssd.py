@@ -7,11 +7,13 @@ needs nothing from the manifest but the class count and the ``postprocess`` thre
 
 from __future__ import annotations
 
+from dataclasses import asdict
+
 import cv2
 import numpy as np
 
 from service.errors import InferenceError
-from service.kinds.detect import DecodeParams, Detections
+from service.kinds.detect import DecodeParams, Detections, usable_boxes
 
 # exp() of a width or height delta is capped here (the TF Object Detection API's box coder
 # has no cap; a garbage delta would give an infinite box)
@@ -61,14 +63,7 @@ def decode_ssd(
     with np.errstate(over="ignore"):
         score = 1.0 / (1.0 + np.exp(-z[np.arange(a), best]))
     boxes = anchor_boxes_xyxy(deltas, anchors)
-    ok = (
-        np.isfinite(score)
-        & (score >= score_threshold)
-        & np.all(np.isfinite(boxes), axis=1)
-        & (boxes[:, 2] > boxes[:, 0])
-        & (boxes[:, 3] > boxes[:, 1])
-    )
-    idx = np.flatnonzero(ok)
+    idx = np.flatnonzero(usable_boxes(boxes, score, score_threshold))
     if idx.size == 0:
         return Detections(np.zeros((0, 4)), np.zeros(0), np.zeros(0, np.int64))
     b = boxes[idx]
@@ -83,11 +78,5 @@ def decode_ssd(
 def detections_from_ssd(outputs: dict[str, np.ndarray], p: DecodeParams) -> Detections:
     """The decode step of ``ssd``: ``box_deltas``, ``class_logits``, ``anchors``."""
     return decode_ssd(
-        outputs["box_deltas"],
-        outputs["class_logits"],
-        outputs["anchors"],
-        num_classes=p.num_classes,
-        score_threshold=p.score_threshold,
-        iou_threshold=p.iou_threshold,
-        max_detections=p.max_detections,
+        outputs["box_deltas"], outputs["class_logits"], outputs["anchors"], **asdict(p)
     )

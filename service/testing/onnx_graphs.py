@@ -6,6 +6,7 @@ to it, so the service can batch them like real models.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,22 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 OPSET = 17
+
+
+@dataclass(frozen=True)
+class DetectorAnswer:
+    """What a fixture detector finds in every image: boxes in its input pixels, their classes."""
+
+    input_hw: tuple[int, int]
+    boxes_in_xyxy: np.ndarray  # (N, 4)
+    class_idx: list[int]
+    num_classes: int = 1
+    score: float = 0.9
+
+    def boxes_cxcywh(self) -> np.ndarray:
+        """(N, 4) the boxes as centre x, centre y, width, height, input pixels."""
+        x1, y1, x2, y2 = np.asarray(self.boxes_in_xyxy, np.float64).reshape(-1, 4).T
+        return np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1], axis=1)
 
 
 def _const(name: str, value: np.ndarray) -> onnx.NodeProto:
@@ -78,28 +95,20 @@ def constant_model(
 
 
 def yolov8_detector(
-    path: Path,
-    input_hw: tuple[int, int],
-    boxes_in_xyxy: np.ndarray,
-    class_idx: list[int],
-    num_classes: int,
-    *,
-    score: float = 0.9,
-    anchors: int = 16,
-    busy_matmuls: int = 0,
+    path: Path, answer: DetectorAnswer, *, anchors: int = 16, busy_matmuls: int = 0
 ) -> Path:
     """Raw head [B, 4+C, A]: one confident anchor per given box, the rest empty.
 
     ``busy_matmuls`` > 0 adds that many input-dependent matrix products whose result is
     multiplied by zero into the output: a slow model with the same answer.
     """
+    num_classes = answer.num_classes
     head = np.zeros((4 + num_classes, anchors), np.float32)
     head[2:4] = 1.0  # tiny but valid boxes for the empty anchors
-    for a, (box, c) in enumerate(zip(boxes_in_xyxy, class_idx, strict=True)):
-        x1, y1, x2, y2 = box
-        head[:4, a] = [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
-        head[4 + c, a] = score
-    h, w = input_hw
+    n = len(answer.class_idx)
+    head[:4, :n] = answer.boxes_cxcywh().T
+    head[4 + np.asarray(answer.class_idx, np.int64), np.arange(n)] = answer.score
+    h, w = answer.input_hw
     if busy_matmuls == 0:
         return constant_model(path, {"images": ["B", 3, h, w]}, {"output0": head})
     rng = np.random.default_rng(0)
@@ -156,47 +165,30 @@ def densepose_model(
     )
 
 
-def end2end_detector(
-    path: Path,
-    input_hw: tuple[int, int],
-    boxes_in_xyxy: np.ndarray,
-    class_idx: list[int],
-    *,
-    score: float = 0.9,
-    slots: int = 8,
-) -> Path:
+def end2end_detector(path: Path, answer: DetectorAnswer, *, slots: int = 8) -> Path:
     """End-to-end outputs padded to ``slots`` rows: boxes [B,M,4], scores [B,M], labels [B,M]."""
     boxes = np.zeros((slots, 4), np.float32)
     scores = np.zeros(slots, np.float32)
     labels = np.zeros(slots, np.int64)
-    n = len(boxes_in_xyxy)
-    boxes[:n], scores[:n], labels[:n] = boxes_in_xyxy, score, class_idx
-    h, w = input_hw
+    n = len(answer.boxes_in_xyxy)
+    boxes[:n], scores[:n], labels[:n] = answer.boxes_in_xyxy, answer.score, answer.class_idx
+    h, w = answer.input_hw
     return constant_model(
         path, {"images": ["B", 3, h, w]}, {"boxes": boxes, "scores": scores, "labels": labels}
     )
 
 
-def ssd_detector(
-    path: Path,
-    input_hw: tuple[int, int],
-    boxes_in_xyxy: np.ndarray,
-    class_idx: list[int],
-    num_classes: int,
-    *,
-    score: float = 0.9,
-    anchors: int = 16,
-) -> Path:
+def ssd_detector(path: Path, answer: DetectorAnswer, *, anchors: int = 16) -> Path:
     """The ``ssd`` kind's outputs: one anchor per given box (exactly its box, zero deltas) with
     the class logit of ``score``, the rest tiny anchors with hopeless logits."""
-    h, w = input_hw
+    h, w = answer.input_hw
+    class_idx, score = answer.class_idx, answer.score
     table = np.tile(np.array([[w / 2, h / 2, 1.0, 1.0]], np.float32), (anchors, 1))
-    logits = np.full((anchors, num_classes), -12.0, np.float32)
+    logits = np.full((anchors, answer.num_classes), -12.0, np.float32)
     deltas = np.zeros((anchors, 4), np.float32)
-    for a, (box, c) in enumerate(zip(boxes_in_xyxy, class_idx, strict=True)):
-        x1, y1, x2, y2 = box
-        table[a] = [(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1]
-        logits[a, c] = np.log(score / (1.0 - score))
+    n = len(class_idx)
+    table[:n] = answer.boxes_cxcywh()
+    logits[np.arange(n), class_idx] = np.log(score / (1.0 - score))
     # a second anchor per box, shifted and scaled through the deltas: NMS keeps the first
     for a, c in enumerate(class_idx):
         b = len(class_idx) + a

@@ -8,6 +8,7 @@ the service must recover that pose.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,14 @@ import numpy as np
 from service.geometry.backproject import backproject_depth, sample_points
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
 from service.pipeline.preprocess import crop_window, letterbox_params
-from service.testing.onnx_graphs import constant_model, densepose_model, yolov8_detector
+from service.testing.onnx_graphs import (
+    DetectorAnswer,
+    constant_model,
+    densepose_model,
+    end2end_detector,
+    ssd_detector,
+    yolov8_detector,
+)
 
 KINDS = ("keypoints2d", "vectorfield", "keypoints3d", "densepose", "nocs")
 H, W = 480, 640
@@ -135,6 +143,40 @@ def _write(root: Path, rel: str, obj: dict[str, Any]) -> None:
     path.write_text(json.dumps(obj, indent=1))
 
 
+# the scene's detector in each detector kind's form: its graph and its outputs
+_DETECTORS: dict[str, tuple[Callable[[Path, DetectorAnswer], Path], _Specs]] = {
+    "yolov8": (yolov8_detector, {"output0": ([-1, 5, 16], "float32")}),
+    "end2end": (
+        end2end_detector,
+        {
+            "boxes": ([-1, 8, 4], "float32"),
+            "scores": ([-1, 8], "float32"),
+            "labels": ([-1, 8], "int64"),
+        },
+    ),
+    "ssd": (
+        ssd_detector,
+        {
+            "box_deltas": ([-1, 16, 4], "float32"),
+            "class_logits": ([-1, 16, 1], "float32"),
+            "anchors": ([-1, 16, 4], "float32"),
+        },
+    ),
+}
+
+
+def write_detector(folder: Path, kind: str = "yolov8") -> Path:
+    """The scene's detector (the object's box, class 0) in the form of detector kind ``kind``,
+    as the store model ``folder.name``: ``folder/1/model.onnx`` and ``folder/manifest.json``."""
+    graph, outputs = _DETECTORS[kind]
+    box_in, _ = detection_box()
+    graph(folder / "1/model.onnx", DetectorAnswer(DET_INPUT, box_in[None], [0]))
+    images = {"images": ([-1, 3, *DET_INPUT], "float32")}
+    manifest = _manifest(folder.name, "detector", kind, images, outputs, input_size=list(DET_INPUT))
+    _write(folder, "manifest.json", manifest)
+    return folder
+
+
 def _pose_outputs(kind: str, box_img: np.ndarray, depth_mm: np.ndarray) -> dict[str, np.ndarray]:
     kps_mm = box_keypoints_mm(BOX_MM)
     k = len(kps_mm)
@@ -198,20 +240,8 @@ _OUT_SPECS = {
 def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
     """A store with a detector and one pipeline ``test-<kind>`` per kind, all on one scene."""
     rgb_png, depth_png, depth_mm = scene_images()
-    box_in, box_img = detection_box()
-    yolov8_detector(root / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1)
-    _write(
-        root,
-        "models/det/manifest.json",
-        _manifest(
-            "det",
-            "detector",
-            "yolov8",
-            {"images": ([-1, 3, *DET_INPUT], "float32")},
-            {"output0": ([-1, 5, 16], "float32")},
-            input_size=list(DET_INPUT),
-        ),
-    )
+    _, box_img = detection_box()
+    write_detector(root / "models/det")
     for kind in kinds:
         name = f"pose-{kind}"
         inputs = {"image": ([-1, 3, CROP, CROP], "float32")}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import threading
 import time
@@ -35,6 +36,11 @@ def form(
         "files": files,
         "data": {"camera": cam if isinstance(cam, str) else json.dumps(cam), **fields},
     }
+
+
+def json_body(s: Scenario, **fields: object) -> dict:
+    """The ``application/json`` body of the scene: the image in base64, the camera, ``fields``."""
+    return {"rgb_base64": base64.b64encode(s.rgb_png).decode(), "camera": s.camera, **fields}
 
 
 def assert_problem(r: httpx.Response, status: int, field: str | None = None) -> dict:
@@ -302,15 +308,6 @@ async def test_extreme_aspect_ratios_are_not_500(
 async def test_json_objects_take_ids_and_names(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
-    import base64
-
     for objects in ([7], ["widget"], [7, "widget"]):
-        r = await client.post(
-            "/v1/pose",
-            json={
-                "rgb_base64": base64.b64encode(scenario.rgb_png).decode(),
-                "camera": scenario.camera,
-                "objects": objects,
-            },
-        )
+        r = await client.post("/v1/pose", json=json_body(scenario, objects=objects))
         assert r.status_code == 200 and len(r.json()["poses"]) == 1, r.text

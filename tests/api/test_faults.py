@@ -19,6 +19,7 @@ from service.errors import ManifestError, StoreError
 from service.store.loader import onnx_session_factory
 from service.testing.server import free_port, read_log, start_server
 from service.testing.stores import Scenario
+from tests.api.asgi import pose_scope, sent_by
 from tests.api.test_errors import assert_problem, form
 from tests.conftest import make_settings, running_client
 
@@ -95,23 +96,8 @@ async def _raw_request(
     app: Any, content: bytes, headers: httpx.Headers, disconnect: asyncio.Event
 ) -> list[dict[str, Any]]:
     """One ASGI call whose client sends the body, then goes away when ``disconnect`` is set."""
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/pose",
-        "raw_path": b"/v1/pose",
-        "query_string": b"",
-        "root_path": "",
-        "headers": [(k.lower(), v) for k, v in headers.raw],
-        "client": ("127.0.0.1", 50000),
-        "server": ("sextant.test", 80),
-        "state": {},
-    }
+    scope = pose_scope([(k.lower(), v) for k, v in headers.raw])
     sent_body = False
-    messages: list[dict[str, Any]] = []
 
     async def receive() -> dict[str, Any]:
         nonlocal sent_body
@@ -121,11 +107,7 @@ async def _raw_request(
         await disconnect.wait()
         return {"type": "http.disconnect"}
 
-    async def send(message: dict[str, Any]) -> None:
-        messages.append(message)
-
-    await app(scope, receive, send)
-    return messages
+    return await sent_by(app, scope, receive)
 
 
 async def test_a_client_that_goes_away_has_its_queued_crops_dropped(

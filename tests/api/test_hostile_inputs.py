@@ -6,7 +6,6 @@ whose numbers are all finite."""
 from __future__ import annotations
 
 import asyncio
-import base64
 import io
 import json
 import math
@@ -19,18 +18,13 @@ import pytest
 from service.api.app import create_app
 from service.io.fetch import UrlFetcher
 from service.testing.stores import KINDS, Scenario
-from tests.api.test_errors import assert_problem, form
+from tests.api.asgi import pose_scope, sent_by
+from tests.api.test_errors import assert_problem, form, json_body
 from tests.conftest import make_settings, running_client
 
 DEEP = "[" * 100_000 + "]" * 100_000
 HUGE = "9" * 400  # beyond float64
 LONG = "9" * 5000  # beyond Python's 4,300-digit int conversion
-
-
-def _json_body(scenario: Scenario, **fields: Any) -> dict[str, Any]:
-    body = {"rgb_base64": base64.b64encode(scenario.rgb_png).decode(), "camera": scenario.camera}
-    body.update(fields)
-    return body
 
 
 def _post_json_text(text: str) -> dict[str, Any]:
@@ -60,7 +54,7 @@ async def test_json_nested_100000_deep_is_400(
 ) -> None:
     assert_problem(await client.post("/v1/pose", **_post_json_text(DEEP)), 400, "body")
     # deep inside the camera, in the JSON body and in the multipart field
-    body = json.dumps(_json_body(scenario)).replace(json.dumps(scenario.camera), DEEP)
+    body = json.dumps(json_body(scenario)).replace(json.dumps(scenario.camera), DEEP)
     assert_problem(await client.post("/v1/pose", **_post_json_text(body)), 400, "body")
     assert_problem(await client.post("/v1/pose", **form(scenario, camera=DEEP)), 400, "camera")
     shallower = '{"fx": ' + "[" * 500 + "]" * 500 + "}"
@@ -74,7 +68,7 @@ async def test_numbers_beyond_range_in_the_camera_are_400(
 ) -> None:
     cam = _camera_text(scenario, digits)
     assert_problem(await client.post("/v1/pose", **form(scenario, camera=cam)), 400, "camera.fx")
-    body = json.dumps(_json_body(scenario)).replace(json.dumps(scenario.camera), cam)
+    body = json.dumps(json_body(scenario)).replace(json.dumps(scenario.camera), cam)
     assert_problem(await client.post("/v1/pose", **_post_json_text(body)), 400, "camera.fx")
 
 
@@ -82,7 +76,7 @@ async def test_numbers_beyond_range_in_the_camera_are_400(
 async def test_numbers_beyond_range_in_the_objects_and_options_are_422(
     client: httpx.AsyncClient, scenario: Scenario, digits: str
 ) -> None:
-    base = json.dumps(_json_body(scenario))[:-1]
+    base = json.dumps(json_body(scenario))[:-1]
     for text, field in (
         (base + f', "objects": [{digits}]}}', "objects.0"),
         (base + f', "min_confidence": {digits}}}', "min_confidence"),
@@ -102,7 +96,7 @@ async def test_numbers_beyond_range_in_the_objects_and_options_are_422(
 async def test_nan_and_infinity_literals_are_422(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
-    base = json.dumps(_json_body(scenario))[:-1]
+    base = json.dumps(json_body(scenario))[:-1]
     for literal in ("NaN", "Infinity", "-Infinity"):
         r = await client.post(
             "/v1/pose", **_post_json_text(base + f', "min_confidence": {literal}}}')
@@ -129,25 +123,12 @@ async def test_a_redirect_to_a_non_http_scheme_is_400(scenario: Scenario) -> Non
 async def _send_then_vanish(app: Any, content: bytes, content_type: str) -> list[dict[str, Any]]:
     """One ASGI call whose client sends half its body, then disconnects."""
     half = content[: len(content) // 2]
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/pose",
-        "raw_path": b"/v1/pose",
-        "query_string": b"",
-        "root_path": "",
-        "headers": [
+    scope = pose_scope(
+        [
             (b"content-type", content_type.encode()),
             (b"content-length", str(len(content)).encode()),
-        ],
-        "client": ("127.0.0.1", 50000),
-        "server": ("sextant.test", 80),
-        "state": {},
-    }
-    sent: list[dict[str, Any]] = []
+        ]
+    )
     step = 0
 
     async def receive() -> dict[str, Any]:
@@ -157,11 +138,7 @@ async def _send_then_vanish(app: Any, content: bytes, content_type: str) -> list
             return {"type": "http.request", "body": half, "more_body": True}
         return {"type": "http.disconnect"}
 
-    async def send(message: dict[str, Any]) -> None:
-        sent.append(message)
-
-    await app(scope, receive, send)
-    return sent
+    return await sent_by(app, scope, receive)
 
 
 async def test_a_client_dropping_mid_body_is_a_499_not_a_500(
@@ -170,9 +147,9 @@ async def test_a_client_dropping_mid_body_is_a_499_not_a_500(
     app = create_app(make_settings(scenario.store, batching={"warmup": False}))
     req = httpx.Request("POST", "http://x/v1/pose", **form(scenario))
     multipart = (req.read(), req.headers["content-type"])
-    json_body = (json.dumps(_json_body(scenario)).encode(), "application/json")
+    as_json = (json.dumps(json_body(scenario)).encode(), "application/json")
     async with running_client(app):
-        for content, ctype in (multipart, json_body):
+        for content, ctype in (multipart, as_json):
             sent = await _send_then_vanish(app, content, ctype)
             assert sent[0]["status"] == 499, sent
     assert not [r for r in caplog.records if r.levelname == "ERROR"]
@@ -223,8 +200,8 @@ async def test_errors_echo_a_bounded_piece_of_the_input(
     eight_mb = "p" * (8 * 1024 * 1024)
     for r, status in (
         (await client.post("/v1/pose", **form(scenario, pipeline=eight_mb)), 404),
-        (await client.post("/v1/pose", json=_json_body(scenario, pipeline=eight_mb)), 404),
-        (await client.post("/v1/pose", json=_json_body(scenario, **{eight_mb: 1})), 422),
+        (await client.post("/v1/pose", json=json_body(scenario, pipeline=eight_mb)), 404),
+        (await client.post("/v1/pose", json=json_body(scenario, **{eight_mb: 1})), 422),
         (await client.post("/v1/pose", **form(scenario, objects="x" * 60 + ",y" * 200)), 400),
         (await client.post("/v1/pose", **form(scenario, camera={"k" * 100_000: 1})), 400),
         (await client.get("/v1/models/" + "m" * 50_000), 404),
@@ -259,7 +236,7 @@ async def test_both_body_forms_refuse_the_same_option_values(
     json_value: Any,
     form_text: str | None,
 ) -> None:
-    r = await client.post("/v1/pose", json=_json_body(scenario, **{field: json_value}))
+    r = await client.post("/v1/pose", json=json_body(scenario, **{field: json_value}))
     by_json = assert_problem(r, 422)
     assert (by_json["field"] or "").split(".")[0] == field, by_json
     if form_text is not None:
@@ -272,7 +249,7 @@ async def test_the_same_option_values_are_taken_by_both_forms(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
     good = {"max_detections": 5, "timeout_ms": 5000, "min_confidence": 0.25, "objects": [7]}
-    assert (await client.post("/v1/pose", json=_json_body(scenario, **good))).status_code == 200
+    assert (await client.post("/v1/pose", json=json_body(scenario, **good))).status_code == 200
     text = {"max_detections": "5", "timeout_ms": "5000", "min_confidence": "0.25", "objects": "7"}
     assert (await client.post("/v1/pose", **form(scenario, **text))).status_code == 200
     as_list = {"objects": "[7]", "min_confidence": "1e-1", "pipeline": ""}  # empty: absent
@@ -294,7 +271,7 @@ async def test_duplicate_fields_and_option_files_are_422(
     as_file = form(scenario)
     as_file["files"]["max_detections"] = ("n.txt", b"5", "text/plain")
     assert_problem(await client.post("/v1/pose", **as_file), 422, "max_detections")
-    dup_json = json.dumps(_json_body(scenario))[:-1] + ', "refine": "none", "refine": "icp"}'
+    dup_json = json.dumps(json_body(scenario))[:-1] + ', "refine": "none", "refine": "icp"}'
     assert_problem(await client.post("/v1/pose", **_post_json_text(dup_json)), 422, "refine")
     dup_cam = _camera_text(scenario, '1, "fx": 2')
     r = await client.post("/v1/pose", **form(scenario, camera=dup_cam))
@@ -320,21 +297,7 @@ async def test_a_request_running_when_the_grace_ends_gets_a_problem(scenario: Sc
     async def send(message: dict[str, Any]) -> None:
         sent.append(message)
 
-    scope = {
-        "type": "http",
-        "asgi": {"version": "3.0"},
-        "http_version": "1.1",
-        "method": "POST",
-        "scheme": "http",
-        "path": "/v1/pose",
-        "raw_path": b"/v1/pose",
-        "query_string": b"",
-        "root_path": "",
-        "headers": [(b"content-type", req.headers["content-type"].encode())],
-        "client": ("127.0.0.1", 50000),
-        "server": ("sextant.test", 80),
-        "state": {},
-    }
+    scope = pose_scope([(b"content-type", req.headers["content-type"].encode())])
     async with running_client(app):
         pose = app.state.runtime.workers["pose-keypoints2d"]
         release = asyncio.Event()

@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.testing.onnx_graphs import yolov8_detector
+from service.testing.onnx_graphs import DetectorAnswer, yolov8_detector
 from service.testing.server import free_port, read_log, start_server, stop, wait_ready
 from service.testing.stores import DET_INPUT, Scenario, detection_box
 
@@ -36,9 +36,8 @@ def test_live_server_serves_and_drains_on_sigterm(scenario: Scenario, tmp_path: 
     store = tmp_path / "store"
     shutil.copytree(scenario.store, store)
     box_in, _ = detection_box()
-    yolov8_detector(
-        store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1, busy_matmuls=240
-    )
+    slow = DetectorAnswer(DET_INPUT, box_in[None], [0])
+    yolov8_detector(store / "models/det/1/model.onnx", slow, busy_matmuls=240)
     proc = start_server(
         store,
         free_port(),

@@ -20,12 +20,7 @@ from service.eval.bop_io import (
     write_results_csv,
 )
 from service.eval.ply import load_ply
-from tests.eval.synthetic_bop import GTS, K, box_mesh, write_dataset, write_ply_binary
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("bop"))
+from tests.eval.synthetic_bop import GTS, K, box_mesh, write_ply_binary
 
 
 def test_open_dataset_reads_gt_camera_and_info(dataset: Path) -> None:

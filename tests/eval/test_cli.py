@@ -24,12 +24,7 @@ from service.errors import (
 from service.eval.bop_io import read_results_csv, write_results_csv
 from service.eval.cli import add_eval_parser
 from service.eval.estimators import EstimatorUnavailable, http_estimator
-from tests.eval.synthetic_bop import GTS, perfect_rows, write_dataset
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("bop"))
+from tests.eval.synthetic_bop import GTS, perfect_rows
 
 
 def run_cli(argv: list[str]) -> int:

@@ -13,12 +13,7 @@ import pytest
 from service.errors import GeometryError, ShapeError
 from service.eval.bop_io import Target, read_results_csv
 from service.eval.runner import Estimate, RunTimings, as_estimate, run_eval, speed_summary
-from tests.eval.synthetic_bop import GTS, write_dataset
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("bop"))
+from tests.eval.synthetic_bop import GTS
 
 
 def oracle(calls: list[dict]):

@@ -21,13 +21,7 @@ from tests.eval.synthetic_bop import (
     box_mesh,
     perfect_rows,
     rot,
-    write_dataset,
 )
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataset(tmp_path_factory.mktemp("bop"))
 
 
 def _score(root: Path, rows: list[ResultRow], targets: list[Target] | None = None) -> dict:

@@ -11,6 +11,7 @@ from service.geometry import pnp as pnp_module
 from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
 from service.geometry.reprojection import rotations, sq_errors_batch
 from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
+from service.testing.keypoints import keypoint_model_output
 from tests.geometry.conftest import APE_BOX_MM, K_LMO, project, random_pose
 
 KP = box_keypoints_mm(APE_BOX_MM)
@@ -183,13 +184,7 @@ def _realistic_keypoints(
     20-60 px, with confidences 0.6-1.0 on the 7 and 0.1-0.4 on the 2."""
     rng = np.random.default_rng(seed)
     R, t = random_pose(seed, 650.0)
-    uv = project(KP, R, t, K_LMO) + rng.normal(0, 2.0, (9, 2))
-    out = rng.choice(9, 2, replace=False)
-    direction = rng.normal(size=(2, 2))
-    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
-    uv[out] += direction * rng.uniform(20.0, 60.0, (2, 1))
-    w = rng.uniform(0.6, 1.0, 9)
-    w[out] = rng.uniform(0.1, 0.4, 2)
+    uv, w, out = keypoint_model_output(project(KP, R, t, K_LMO), rng)
     return R, t, uv, w, out
 
 

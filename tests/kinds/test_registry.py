@@ -12,8 +12,7 @@ import pytest
 from service.kinds.registry import KINDS, DetectorKind, Kind
 from service.store.contracts import keypoint_count
 from service.store.loader import load_model, onnx_session_factory
-from service.testing.onnx_graphs import end2end_detector, ssd_detector
-from service.testing.stores import DET_INPUT, Scenario, detection_box
+from service.testing.stores import Scenario, write_detector
 
 FACTORY = onnx_session_factory(1, 1)
 DOC = Path(__file__).parents[2] / "docs/model-contracts.md"
@@ -22,34 +21,11 @@ DOC = Path(__file__).parents[2] / "docs/model-contracts.md"
 @pytest.fixture(scope="module")
 def fixture_models(scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Kind -> folder of a fixture model of that kind: the fixture store's models, plus its
-    detector rebuilt in the end-to-end form (as tests/api/test_end2end_detector.py does) and in
-    the ssd form (as tests/kinds/test_ssd.py does)."""
-    e2e = tmp_path_factory.mktemp("kinds") / "det-end2end"
-    box_in, _ = detection_box()
-    end2end_detector(e2e / "1/model.onnx", DET_INPUT, box_in[None], [0])
-    manifest = json.loads((scenario.store / "models/det/manifest.json").read_text())
-    manifest.update(
-        name=e2e.name,
-        kind="end2end",
-        outputs=[
-            {"name": "boxes", "shape": [-1, 8, 4], "dtype": "float32"},
-            {"name": "scores", "shape": [-1, 8], "dtype": "float32"},
-            {"name": "labels", "shape": [-1, 8], "dtype": "int64"},
-        ],
-    )
-    (e2e / "manifest.json").write_text(json.dumps(manifest))
-    ssd = e2e.parent / "det-ssd"
-    ssd_detector(ssd / "1/model.onnx", DET_INPUT, box_in[None], [0], 1)
-    manifest.update(
-        name=ssd.name,
-        kind="ssd",
-        outputs=[
-            {"name": "box_deltas", "shape": [-1, 16, 4], "dtype": "float32"},
-            {"name": "class_logits", "shape": [-1, 16, 1], "dtype": "float32"},
-            {"name": "anchors", "shape": [-1, 16, 4], "dtype": "float32"},
-        ],
-    )
-    (ssd / "manifest.json").write_text(json.dumps(manifest))
+    detector in the end-to-end and the ssd forms (``write_detector``, as the stores of
+    tests/api/test_end2end_detector.py and tests/kinds/test_ssd.py have it)."""
+    root = tmp_path_factory.mktemp("kinds")
+    e2e = write_detector(root / "det-end2end", "end2end")
+    ssd = write_detector(root / "det-ssd", "ssd")
     folders: dict[str, Path] = {}
     for folder in [*sorted((scenario.store / "models").iterdir()), e2e, ssd]:
         kind = json.loads((folder / "manifest.json").read_text())["kind"]

@@ -3,21 +3,17 @@
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
-import httpx
 import numpy as np
 import pytest
 
-from service.api.app import create_app
 from service.errors import InferenceError, ManifestError
 from service.kinds.detect import DecodeParams
 from service.kinds.ssd import anchor_boxes_xyxy, decode_ssd, detections_from_ssd
 from service.store.loader import load_model, onnx_session_factory
-from service.testing.onnx_graphs import ssd_detector
-from service.testing.stores import DET_INPUT, Scenario, detection_box
-from tests.conftest import make_settings, running_client
+from service.testing.stores import Scenario
+from tests.conftest import store_with_detector, the_scene_pose
 
 ANCHORS = np.array([[50.0, 40.0, 20.0, 10.0], [100.0, 100.0, 40.0, 40.0]])
 
@@ -85,46 +81,18 @@ def test_the_decode_step_reads_the_three_outputs() -> None:
     np.testing.assert_allclose(det.boxes_xyxy, [[40, 35, 60, 45]])
 
 
-def ssd_store(scenario: Scenario, root: Path) -> Path:
-    """The fixture store with its detector rebuilt in the ssd form."""
-    store = root / "store"
-    shutil.copytree(scenario.store, store)
-    box_in, _ = detection_box()
-    ssd_detector(store / "models/det/1/model.onnx", DET_INPUT, box_in[None], [0], 1)
-    manifest = json.loads((store / "models/det/manifest.json").read_text())
-    manifest["kind"] = "ssd"
-    manifest["outputs"] = [
-        {"name": "box_deltas", "shape": [-1, 16, 4], "dtype": "float32"},
-        {"name": "class_logits", "shape": [-1, 16, 1], "dtype": "float32"},
-        {"name": "anchors", "shape": [-1, 16, 4], "dtype": "float32"},
-    ]
-    (store / "models/det/manifest.json").write_text(json.dumps(manifest))
-    return store
-
-
 async def test_a_store_with_an_ssd_detector_serves_the_same_poses(
     scenario: Scenario, tmp_path: Path
 ) -> None:
-    app = create_app(make_settings(ssd_store(scenario, tmp_path)))
-    async with running_client(app) as c:
-        r: httpx.Response = await c.post(
-            "/v1/pose",
-            files={"rgb": ("a.png", scenario.rgb_png, "image/png")},
-            data={"camera": json.dumps(scenario.camera)},
-        )
-    assert r.status_code == 200, r.text
-    (pose,) = r.json()["poses"]  # the fixture's second, shifted anchor is suppressed
-    np.testing.assert_allclose(
-        np.array(pose["translation_m"]) * 1000, scenario.t_cam_from_obj_mm, atol=1.0
-    )
-    np.testing.assert_allclose(pose["bbox_xyxy"], scenario.box_xyxy, atol=0.01)
+    pose = await the_scene_pose(store_with_detector(scenario, tmp_path, "ssd"), scenario)
+    # the fixture's second, shifted anchor is suppressed: one pose, of the first anchor's score
     assert pose["detection_score"] == pytest.approx(0.9, abs=1e-6)
 
 
 def test_an_ssd_manifest_whose_class_axis_disagrees_is_refused(
     scenario: Scenario, tmp_path: Path
 ) -> None:
-    store = ssd_store(scenario, tmp_path)
+    store = store_with_detector(scenario, tmp_path, "ssd")
     path = store / "models/det/manifest.json"
     manifest = json.loads(path.read_text())
     manifest["outputs"][1]["shape"] = [-1, 16, 3]

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import base64
 import json
-from typing import Any
 
 import httpx
 import numpy as np
@@ -12,15 +10,9 @@ import pytest
 
 from service.client.encoding import pose_form_fields
 from service.testing.stores import Scenario
+from tests.api.test_errors import form, json_body
 
 PIPELINES = ("test-keypoints2d", "test-vectorfield")
-
-
-def form(s: Scenario, **fields: Any) -> dict[str, Any]:
-    return {
-        "files": {"rgb": ("rgb.png", s.rgb_png, "image/png")},
-        "data": {"camera": json.dumps(s.camera), **fields},
-    }
 
 
 def boxes_field(*boxes: list[float], obj: int | str = "widget") -> str:
@@ -60,14 +52,8 @@ async def test_many_boxes_go_to_the_pose_model_in_one_batch(
 async def test_the_json_body_takes_boxes_as_an_array(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
-    r = await client.post(
-        "/v1/pose",
-        json={
-            "rgb_base64": base64.b64encode(scenario.rgb_png).decode(),
-            "camera": scenario.camera,
-            "boxes": [{"bbox_xyxy": scenario.box_xyxy.tolist(), "object": 7}],
-        },
-    )
+    boxes = [{"bbox_xyxy": scenario.box_xyxy.tolist(), "object": 7}]
+    r = await client.post("/v1/pose", json=json_body(scenario, boxes=boxes))
     assert r.status_code == 200, r.text
     (pose,) = r.json()["poses"]
     assert pose["detection_score"] == 1.0 and pose["object_id"] == 7
@@ -110,13 +96,6 @@ async def test_bad_boxes_are_422_naming_the_field(
 async def test_size_m_needs_a_category_level_pipeline(
     client: httpx.AsyncClient, scenario: Scenario
 ) -> None:
-    r = await client.post(
-        "/v1/pose",
-        json={
-            "rgb_base64": base64.b64encode(scenario.rgb_png).decode(),
-            "camera": scenario.camera,
-            "size_m": 0.1,
-        },
-    )
+    r = await client.post("/v1/pose", json=json_body(scenario, size_m=0.1))
     assert r.status_code == 400, r.text
     assert r.json()["field"] == "size_m"

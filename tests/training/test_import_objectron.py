@@ -16,15 +16,7 @@ from service.store.contracts import check_contract
 from service.store.loader import load_store, onnx_session_factory
 from service.store.manifest import ModelManifest
 from training import import_objectron as imp
-from training.objectron_graphs import (
-    OBJECTRON_TO_STORE,
-    keypoints_like_wrapper,
-    make_batch_dynamic,
-    ssd_like_wrapper,
-    store_weights_fp16,
-    wrap_keypoints,
-    wrap_ssd,
-)
+from training import objectron_graphs as graphs
 from training.ssd_anchors import OIDV4_ANCHORS, SsdAnchorOptions, ssd_anchors
 
 
@@ -107,7 +99,7 @@ def fp16_weight(seed: int = 0) -> np.ndarray:
 
 
 def test_batch_becomes_dynamic_and_a_batch_equals_single_calls() -> None:
-    model = make_batch_dynamic(tiny_converted_graph(fp16_weight()))
+    model = graphs.make_batch_dynamic(tiny_converted_graph(fp16_weight()))
     x = np.random.default_rng(1).random((5, 3, 3, 2), dtype=np.float32)
     batch = run(model, {"input_1": x})
     assert batch["Identity_1"].shape == (5, 18)
@@ -131,7 +123,7 @@ def test_float16_storage_is_lossless_and_halves_the_weights() -> None:
     x = np.random.default_rng(3).random((2, 3, 4, 4), dtype=np.float32)
     before = run(model, {"x": x})["y"]
     size_before = model.ByteSize()
-    half, n = store_weights_fp16(model)
+    half, n = graphs.store_weights_fp16(model)
     assert n == 1 and half.ByteSize() < 0.6 * size_before
     np.testing.assert_array_equal(run(half, {"x": x})["y"], before)
     # a weight that float16 cannot hold stays float32
@@ -145,29 +137,30 @@ def test_float16_storage_is_lossless_and_halves_the_weights() -> None:
         ),
         opset_imports=[helper.make_opsetid("", 11)],
     )
-    assert store_weights_fp16(inexact)[1] == 0
+    assert graphs.store_weights_fp16(inexact)[1] == 0
 
 
 def test_the_keypoint_wrapper_reorders_and_normalises() -> None:
-    raw = make_batch_dynamic(tiny_converted_graph(fp16_weight()))
+    raw = graphs.make_batch_dynamic(tiny_converted_graph(fp16_weight()))
     x = np.random.default_rng(4).random((3, 3, 3, 2), dtype=np.float32)
     before = run(raw, {"input_1": x})
-    model = wrap_keypoints(
-        make_batch_dynamic(tiny_converted_graph(fp16_weight())),
+    model = graphs.wrap_keypoints(
+        graphs.make_batch_dynamic(tiny_converted_graph(fp16_weight())),
         image_input="input_1",
         landmarks="Identity_1",
         presence="Identity",
         input_size=224,
     )
     out = run(model, {"image": x})
-    want = keypoints_like_wrapper(before["Identity_1"], before["Identity"], 224)
+    want = graphs.keypoints_like_wrapper(before["Identity_1"], before["Identity"], 224)
     np.testing.assert_allclose(out["keypoints"], want["keypoints"], rtol=1e-6)
     np.testing.assert_allclose(out["confidence"], want["confidence"], rtol=1e-6)
     # the store's centre (index 8) is Objectron's landmark 0, in crop-normalised units
     np.testing.assert_allclose(
         out["keypoints"][:, 0, 8], before["Identity_1"][:, :2] / 224, rtol=1e-6
     )
-    assert OBJECTRON_TO_STORE[-1] == 0 and sorted(OBJECTRON_TO_STORE) == list(range(9))
+    to_store = graphs.OBJECTRON_TO_STORE
+    assert to_store[-1] == 0 and sorted(to_store) == list(range(9))
     assert [o.name for o in model.graph.output] == ["keypoints", "confidence"]
 
 
@@ -218,18 +211,18 @@ def test_the_ssd_wrapper_matches_its_numpy_twin_and_keeps_only_best_labels() -> 
         "columns": [[1, 2], [4]],
         "real_classes": [1, 2, 3, 4, 5],
     }
-    raw = make_batch_dynamic(tiny_ssd(7, 6))
+    raw = graphs.make_batch_dynamic(tiny_ssd(7, 6))
     x = np.random.default_rng(7).normal(size=(3, 3, 2, 2)).astype(np.float32)
     before = run(raw, {"normalized_input_image_tensor": x})
-    model = wrap_ssd(
-        make_batch_dynamic(tiny_ssd(7, 6)),
+    model = graphs.wrap_ssd(
+        graphs.make_batch_dynamic(tiny_ssd(7, 6)),
         image_input="normalized_input_image_tensor",
         box_encodings="raw_outputs/box_encodings",
         class_logits="raw_outputs/class_predictions",
         **spec,
     )
     out = run(model, {"images": x})
-    want = ssd_like_wrapper(
+    want = graphs.ssd_like_wrapper(
         before["raw_outputs/box_encodings"], before["raw_outputs/class_predictions"], **spec
     )
     for name in ("box_deltas", "class_logits", "anchors"):
@@ -274,7 +267,7 @@ def test_verify_passes_an_equal_model_and_fails_a_wrong_one() -> None:
         }
 
     def to_contract(raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return keypoints_like_wrapper(raw["Identity_1"], raw["Identity"], 224)
+        return graphs.keypoints_like_wrapper(raw["Identity_1"], raw["Identity"], 224)
 
     def good(x: np.ndarray) -> dict[str, np.ndarray]:
         return to_contract(reference(x))
