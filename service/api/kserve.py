@@ -58,7 +58,14 @@ from service.api.kserve_tensors import (
 )
 from service.api.problems import MAX_DETAIL, status_for
 from service.batching.tensors import TensorRow
-from service.errors import InputError, Overloaded, SextantError, UnknownModel, echo
+from service.errors import (
+    InputError,
+    Overloaded,
+    SextantError,
+    Unauthorized,
+    UnknownModel,
+    echo,
+)
 from service.runtime import Runtime
 from service.store.loader import LoadedModel
 
@@ -87,8 +94,12 @@ def v2_error(exc: Exception) -> JSONResponse:
         status, detail = 500, "an unexpected error occurred; it was logged"
     if len(detail) > MAX_DETAIL:
         detail = detail[:MAX_DETAIL] + f"... ({len(detail)} characters)"
-    headers = {"Retry-After": str(exc.retry_after_s)} if isinstance(exc, Overloaded) else None
-    return JSONResponse({"error": detail}, status_code=status, headers=headers)
+    headers: dict[str, str] = {}
+    if isinstance(exc, Overloaded):
+        headers["Retry-After"] = str(exc.retry_after_s)
+    if isinstance(exc, Unauthorized):
+        headers["WWW-Authenticate"] = 'Bearer realm="sextant"'
+    return JSONResponse({"error": detail}, status_code=status, headers=headers or None)
 
 
 class V2Route(APIRoute):

@@ -12,6 +12,7 @@ import uuid
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
+from service.api.kserve import v2_error
 from service.api.problems import problem_for
 from service.errors import PayloadTooLarge, RequestTimeout, ShuttingDown, Unauthorized
 from service.logs import request_id_var
@@ -26,6 +27,14 @@ access_log = logging.getLogger("sextant.access")
 
 _REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
 OPEN_PATHS = frozenset({"/healthz", "/readyz", "/", "/demo"})  # "/demo": its calls need a key
+
+
+def _error(scope: Scope, exc: Exception) -> Any:
+    """The response for an error answered here: the v2 protocol's ``{"error": ...}`` on its
+    routes (KServe clients parse that), a problem document everywhere else."""
+    if str(scope.get("path", "")).startswith("/v2"):
+        return v2_error(exc)
+    return problem_for(exc)
 
 
 def _header(scope: Scope, name: bytes) -> str | None:
@@ -140,12 +149,12 @@ class LastResortMiddleware(_HttpMiddleware):
         except asyncio.CancelledError:
             if not started:
                 stopping = ShuttingDown("the server stopped before the request finished")
-                await problem_for(stopping)(scope, receive, send)
+                await _error(scope, stopping)(scope, receive, send)
             raise  # still cancelled: the answer is written, the task ends as it was told
         except Exception as exc:
             if started:
                 raise
-            await problem_for(exc)(scope, receive, send)
+            await _error(scope, exc)(scope, receive, send)
 
 
 class BodyLimitMiddleware(_HttpMiddleware):
@@ -196,7 +205,7 @@ class BodyLimitMiddleware(_HttpMiddleware):
         )
 
     async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
-        response = problem_for(self._too_large())
+        response = _error(scope, self._too_large())
         response.headers["connection"] = "close"
         await response(scope, receive, send)
 
@@ -226,5 +235,5 @@ class ApiKeyMiddleware(_HttpMiddleware):
         if scope["path"] in self.open or self._authorised(scope):
             await self.app(scope, receive, send)
             return
-        response = problem_for(Unauthorized("a valid API key is required (Bearer or X-API-Key)"))
+        response = _error(scope, Unauthorized("a valid API key is required (Bearer or X-API-Key)"))
         await response(scope, receive, send)

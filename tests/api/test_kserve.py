@@ -269,9 +269,19 @@ async def test_more_malformed_bodies(client: httpx.AsyncClient, scenario: Scenar
 async def test_v2_routes_need_the_api_key(client_for: Any) -> None:
     async with client_for(auth={"api_keys": ["k1"]}) as c:
         r = await c.get("/v2/models/det")
-        assert r.status_code == 401
+        # refused before any route runs, yet in the protocol's form on /v2
+        assert r.status_code == 401 and "API key" in r.json()["error"]
+        assert r.headers["www-authenticate"].startswith("Bearer")
         r = await c.get("/v2/models/det", headers={"Authorization": "Bearer k1"})
         assert r.status_code == 200 and r.json()["name"] == "det"
+        r = await c.get("/v1/models")
+        assert r.status_code == 401 and r.headers["content-type"] == "application/problem+json"
+
+
+async def test_a_body_over_the_limit_is_a_v2_error(client_for: Any) -> None:
+    async with client_for(limits={"max_request_bytes": 1024}) as c:
+        r = await c.post("/v2/models/det/infer", content=b"{" + b" " * 4096 + b"}")
+        assert r.status_code == 413 and "limit" in r.json()["error"]
 
 
 async def test_not_ready_while_warming_up(scenario: Scenario) -> None:
