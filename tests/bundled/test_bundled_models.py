@@ -25,9 +25,12 @@ EXAMPLES = ROOT / "examples"
 # papers' 10% criterion)
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
-# each pipeline must get right; as shipped they get 4/20 (lmo-rgb) and 7/20 (lmo-rgbd), and the
-# bars leave one instance of slack for other CPUs' floating point
-MIN_FOUND = {"lmo-rgb": 0.15, "lmo-rgbd": 0.30}
+# each pipeline must get right; as shipped (pretrained detector and kp2d, round 4/5) they get 2/20
+# (lmo-rgb) and 9/20 (lmo-rgbd), and the bars leave one instance of slack for other CPUs'
+# floating point. Four frames are a small sample: the 150-frame test splits in the model cards
+# are the accuracy figures (there lmo-rgb went from 11.6% to 15.1% ADD(-S) and lmo-rgbd from
+# 40.3% to 45.4% with these models).
+MIN_FOUND = {"lmo-rgb": 0.05, "lmo-rgbd": 0.40}
 
 
 def frames() -> list[tuple[str, dict]]:
