@@ -53,7 +53,11 @@ def test_the_bundled_store_loads_with_both_pipelines() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("pipeline", ["lmo-rgb", "lmo-rgbd"])
 def test_pipelines_find_the_objects_of_the_example_frames(pipeline: str) -> None:
-    runner = InProcessPipeline(STORE, pipeline, onnx={"intra_op_threads": 1})
+    # no warm-up: it calls all nine models of the store at every batch size, which only
+    # latency needs
+    runner = InProcessPipeline(
+        STORE, pipeline, onnx={"intra_op_threads": 1}, batching={"warmup": False}
+    )
     objects = runner.pipeline.objects.objects
     camera = json.loads((EXAMPLES / "camera.json").read_text())
     found = total = 0
