@@ -70,7 +70,7 @@ spec:
               memory: 1Gi
             limits:
               cpu: "2"
-              memory: 2Gi
+              memory: 4Gi  # the bundled store: ~2.5 GB resident after the warm-up
           startupProbe:
             httpGet:
               path: /healthz
