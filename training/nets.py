@@ -55,7 +55,7 @@ class Detector(nn.Module):
 
     def __init__(self, num_classes: int = NUM_CLASSES, width: int = 32) -> None:
         super().__init__()
-        w = width
+        w = self.width = width
         self.c = num_classes
         self.stem = nn.Sequential(conv_bn(3, w // 2, 3, 2), stage(w // 2, w, 1))  # /4
         self.s8 = stage(w, 2 * w, 2)  # /8
@@ -110,7 +110,7 @@ class MobileDetector(Detector):
         pretrained: bool = True,
     ) -> None:
         nn.Module.__init__(self)
-        w = width
+        w = self.width = width
         self.c, self.frozen = num_classes, frozen
         self.backbone = MobileNetV2Features()
         if pretrained:

@@ -119,7 +119,6 @@ def main(argv: list[str] | None = None) -> None:
     ]
     model = build_detector(a.arch, a.width)
     frames = sum(len(p) for p in parts)
-    width = a.width or (64 if a.arch == "mobilenetv2" else 32)
     train(
         "lmo-detector",
         model,
@@ -133,7 +132,7 @@ def main(argv: list[str] | None = None) -> None:
         anneal_minutes=a.anneal_minutes,
         extra={
             "arch": a.arch,
-            "width": width,
+            "width": model.width,
             "input_hw": input_hw,
             "frames": frames,
             "data": a.data,
