@@ -35,6 +35,7 @@ SOLVER = {
     "min_mask_pixels": 20,
 }
 N_SURFACE_POINTS = 2000
+POSE_KINDS = {"lmo-kp2d": "keypoints2d", "lmo-kp3d": "keypoints3d", "lmo-pvnet": "vectorfield"}
 
 
 def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
@@ -100,6 +101,20 @@ def write_pipelines(store: Path) -> None:
             "solver": SOLVER,
         },
     ]
+    if (store / "models" / "lmo-pvnet").is_dir():
+        pipes.append(
+            {
+                "name": "lmo-pvnet",
+                "version": "1",
+                "default": False,
+                "description": "LM-O objects from RGB, PVNet-style: detector + mask and unit "
+                "vectors to the box keypoints, RANSAC voting + uncertainty-aware PnP",
+                "detector": "lmo-detector",
+                "pose_model": "lmo-pvnet",
+                "object_set": "lmo",
+                "solver": SOLVER,
+            }
+        )
     for p in pipes:
         (root / f"{p['name']}.json").write_text(json.dumps(p, indent=1) + "\n")
 
@@ -164,7 +179,7 @@ def write_manifest(store: Path, name: str) -> Path | None:
         man["postprocess"] = {"score_threshold": 0.3, "iou_threshold": 0.5, "max_detections": 100}
     else:
         s = rec["size"]
-        man.update(role="pose", kind="keypoints2d" if name == "lmo-kp2d" else "keypoints3d")
+        man.update(role="pose", kind=POSE_KINDS[name])
         man["preprocess"] = _preprocess(
             s, s, crop_padding=rec["padding"], num_points=rec["num_points"]
         )
@@ -194,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
     store = Path(a.store)
     print(write_object_set(store, a.lmo_dir))
     write_pipelines(store)
-    for name in ("lmo-detector", "lmo-kp2d", "lmo-kp3d"):
+    for name in ("lmo-detector", *POSE_KINDS):
         print(name, write_manifest(store, name))
 
 

@@ -34,7 +34,7 @@ from training.paths import CKPT_DIR
 
 __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator"]
 
-PIPELINES = ("lmo-rgb", "lmo-rgbd")
+PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet")
 
 
 def recording_estimator(runner: InProcessPipeline, detections: list[list[Detection]]) -> Any:
@@ -170,9 +170,12 @@ def markdown(summary: dict[str, Any]) -> str:
         s = p["scores"]
         bop = s["bop19"]
         ar = "AR" if bop["vsd_available"] else "AR (MSSD and MSPD only)"
+        occ = s.get("by_visibility", {}).get("visib<0.5", {})
         lines.append(
             f"- {name}: BOP19 {ar} {_pct(bop['AR'])}; detector false positives per frame "
-            f"{s['detector']['false_positives_per_image'] or 0:.2f}."
+            f"{s['detector']['false_positives_per_image'] or 0:.2f}; ADD(-S) < 0.1 d on the "
+            f"{occ.get('n_targets', 0)} heavily occluded targets (visib_fract < 0.5) "
+            f"{_pct(occ.get('ADD(-S)_0.1d'))}."
         )
     return "\n".join(lines)
 
@@ -187,7 +190,7 @@ def main(argv: list[str] | None = None) -> None:
         "--pipeline",
         action="append",
         default=None,
-        help=f"pipeline to run (repeatable; default {', '.join(PIPELINES)})",
+        help=f"pipeline to run (repeatable; default those of {', '.join(PIPELINES)} in the store)",
     )
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     ap.add_argument("--vsd", action="store_true", help="also VSD (slow: renders depth on CPU)")
@@ -202,7 +205,8 @@ def main(argv: list[str] | None = None) -> None:
         a.data,
         a.split,
         frames=a.frames,
-        pipelines=a.pipeline or PIPELINES,
+        pipelines=a.pipeline
+        or [p for p in PIPELINES if (Path(a.store) / "pipelines" / f"{p}.json").exists()],
         reports_dir=out.with_suffix(""),
         threads=a.threads,
         with_vsd=a.vsd,

@@ -63,6 +63,15 @@ def example_inputs(name: str, extra: dict, batch: int, seed: int = 0) -> dict[st
     return out
 
 
+# training.train_pose config for a checkpoint's recorded architecture
+_POSE_KINDS = {"mobilenetv2": "kp2d", "mobilenetv2_vf": "pvnet"}
+# the ONNX output names of each model (docs/model-contracts.md)
+OUTPUT_NAMES = {
+    "lmo-detector": ["output0"],
+    "lmo-pvnet": ["mask", "vectors"],
+}
+
+
 def load_trained(name: str) -> tuple[nn.Module, dict]:
     path = CKPT_DIR / f"{name}.pt"
     if not path.exists():  # a fresh clone: the committed fp16 weights
@@ -74,10 +83,9 @@ def load_trained(name: str) -> tuple[nn.Module, dict]:
             extra.get("arch", "scratch"), extra["width"], pretrained=False
         )
     else:
+        kind = _POSE_KINDS.get(extra.get("arch", "scratch"), "kp2d_scratch")
         if name == "lmo-kp3d":
             kind = "kp3d"
-        else:
-            kind = "kp2d" if extra.get("arch") == "mobilenetv2" else "kp2d_scratch"
         model = build_model(kind, extra.get("width"), pretrained=False)
     load_checkpoint(path, model)
     model.eval()
@@ -105,7 +113,7 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
     model, extra = load_trained(name)
     inputs = example_inputs(name, extra, 4)
     in_names = list(inputs)
-    out_names = ["output0"] if name == "lmo-detector" else ["keypoints", "confidence"]
+    out_names = OUTPUT_NAMES.get(name, ["keypoints", "confidence"])
     dest = store / "models" / name / "1" / "model.onnx"
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_suffix(".onnx.tmp")  # replaced atomically once checked: a serving store
@@ -166,7 +174,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d"]
+    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d", "lmo-pvnet"]
     for n in names:
         info = export_one(n, Path(a.store), a.threads)
         print(

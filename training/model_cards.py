@@ -70,6 +70,20 @@ ARCH_PRETRAINED = {
         "the two keypoint sets under the object's symmetry. Trained on crops of ground-truth "
         "visible boxes jittered by +-15% (scale, shift)."
     ),
+    "lmo-pvnet": (
+        "PVNet-style vector field on lmo-kp2d's trunk (the same MobileNetV2 strides 4/8/16 of "
+        "the 128 px crop, blocks 0-6 frozen, merged top-down to a stride-4 map of 32 x 32 "
+        "cells), initialised from the trained lmo-kp2d weights, with two new 1x1 heads: per "
+        "class an object-mask logit and, per keypoint (the 9 of the object set: 8 BOP box "
+        "corners + centre), a 2D vector normalised to unit length in the graph. Outputs "
+        "`mask [B,8,32,32]` (probability) and `vectors [B,8,18,32,32]` (x, y per keypoint; "
+        "maps at stride 4, docs/model-contracts.md); the service votes the keypoints with "
+        "RANSAC over the mask cells and solves uncertainty-aware PnP. Losses (PVNet's): smooth "
+        "L1 (beta 0.1) between the raw vectors and the unit vectors from each object cell to "
+        "each keypoint, the nearer of the two keypoint sets under the object's symmetry, plus "
+        "BCE on the true class's mask. Trained on crops of ground-truth visible boxes jittered "
+        "by +-15%."
+    ),
 }
 
 ROUNDS = {
@@ -83,6 +97,12 @@ ROUNDS = {
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "
         "train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 --max-minutes 95 "
         "--anneal-minutes 94 --threads 1 --resume`"
+    ),
+    "lmo-pvnet": (
+        "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
+        "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
+        "--max-minutes 100 --anneal-minutes 99 --threads 1 --resume` (starts from "
+        "`training/weights/lmo-kp2d.fp16.pt`)"
     ),
 }
 
@@ -111,6 +131,7 @@ PIPE = {
     "lmo-detector": "lmo-rgb and lmo-rgbd",
     "lmo-kp2d": "lmo-rgb (default; PnP)",
     "lmo-kp3d": "lmo-rgbd (Kabsch)",
+    "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
 }
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}
@@ -132,6 +153,10 @@ def train_commands(name: str) -> str:
     )
 
 
+def _pretrained(rec: dict) -> bool:
+    return str(rec.get("arch", "")).startswith("mobilenetv2")
+
+
 def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: str) -> str:
     """The card's markdown; ``evals``: (title, what the split is, evaluate.py's JSON) each."""
     ms = rec["ort_ms"]
@@ -145,7 +170,7 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         "",
         "## Architecture",
         "",
-        ARCH_PRETRAINED[name] if rec.get("arch") == "mobilenetv2" else ARCH[name],
+        ARCH_PRETRAINED[name] if _pretrained(rec) else ARCH[name],
         "",
         f"- Parameters: {rec['params']:,}",
         f"- Compute: {rec['macs'] / 1e6:.0f} M multiply-adds "
@@ -160,7 +185,7 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         "## Training",
         "",
         f"- Data: synthetic RGB-D frames of `training/generate.py` "
-        f"({DATA_V2 if rec.get('arch') == 'mobilenetv2' else data_note}); "
+        f"({DATA_V2 if _pretrained(rec) else data_note}); "
         f"{rec.get('frames', '?')} frames"
         + (f", {rec['crops']} object crops" if "crops" in rec else "")
         + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
@@ -170,11 +195,11 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         + ", ".join(f"{k} {v:.4f}" for k, v in rec.get("final_losses", {}).items()),
         "- Reproduce: `bash training/make_models.sh` (all models; it generates the splits), or "
         f"this model alone: "
-        f"{ROUNDS[name] if rec.get('arch') == 'mobilenetv2' else train_commands(name)}, "
+        f"{ROUNDS[name] if _pretrained(rec) else train_commands(name)}, "
         "then `python -m training.export --only "
         f"{name}` and `python -m training.build_store`.",
         "",
-        *(SOURCES if rec.get("arch") == "mobilenetv2" else []),
+        *(SOURCES if _pretrained(rec) else []),
         "## Cost (onnxruntime, CPU)",
         "",
         f"Median latency of one `run` on this machine (2 CPU cores shared with other work, "
@@ -258,7 +283,7 @@ def main(argv: list[str] | None = None) -> None:
         for f, title, blurb in EVALS
         if (CKPT_DIR / f).exists()
     ]
-    for name in ARCH:
+    for name in dict.fromkeys([*ARCH, *ARCH_PRETRAINED]):
         rec_path = CKPT_DIR / f"{name}.export.json"
         if not rec_path.exists():
             continue

@@ -3,6 +3,8 @@ an RGB-D keypoint voter. Each ``forward`` already produces the exported contract
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
@@ -258,6 +260,41 @@ class MobileKeypoints2D(Keypoints2D):
         seg = self.seg(u4).flatten(1)
         logits = self.weight(u4).flatten(2) + F.logsigmoid(seg).unsqueeze(1)
         return votes, torch.softmax(logits, 2), seg
+
+
+class MobileVectorField(MobileKeypoints2D):
+    """PVNet-style ``vectorfield`` model on :class:`MobileKeypoints2D`'s trunk (same parameter
+    names, so it starts from a trained ``lmo-kp2d``): per class, an object mask and, at every
+    cell of the stride-4 map, a unit vector towards each keypoint.
+
+    forward(image [B,3,S,S]) -> (mask [B,C,M,M] probability, vectors [B,C,2K,M,M] unit (dx, dy)
+    per keypoint), M = S/4; map cell j covers crop pixels 4j..4j+3 (docs/model-contracts.md).
+    """
+
+    def __init__(self, size: int = 128, width: int = 64, **trunk: Any) -> None:
+        """``trunk``: :class:`MobileKeypoints2D`'s other arguments (classes, keypoints, frozen
+        blocks, pretrained)."""
+        super().__init__(size=size, width=width, **trunk)
+        del self.offset, self.weight, self.seg, self.grid_x, self.grid_y
+        self.vec = nn.Conv2d(width, self.c * self.k * 2, 1)
+        self.mask = nn.Conv2d(width, self.c, 1)
+        m = size // 4
+        # cell centres, crop-normalised like the keypoint targets (crop pixel i sits at i / S)
+        centres = (torch.arange(m, dtype=torch.float32) + 0.5) / m - 0.5 / size
+        self.register_buffer("cell_x", centres.view(1, m).expand(m, m).clone())
+        self.register_buffer("cell_y", centres.view(m, 1).expand(m, m).clone())
+
+    def forward_raw(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(vectors [B,C,K,2,M,M] unnormalised, mask logits [B,C,M,M])."""
+        u4 = self.features4(image)
+        B, _, m, _ = u4.shape
+        return self.vec(u4).view(B, self.c, self.k, 2, m, m), self.mask(u4)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
+        vec, logits = self.forward_raw(image)
+        vec = vec / vec.norm(dim=3, keepdim=True).clamp(min=1e-6)
+        B, C, K, _, m, _ = vec.shape
+        return torch.sigmoid(logits), vec.reshape(B, C, 2 * K, m, m)
 
 
 class Keypoints3D(nn.Module):

@@ -1,5 +1,6 @@
-"""Train a bundled pose model: ``kp2d`` (RGB crop -> 2D box keypoints) or ``kp3d`` (RGB crop +
-depth points -> 3D box keypoints by point voting).
+"""Train a bundled pose model: ``kp2d`` (RGB crop -> 2D box keypoints), ``pvnet`` (RGB crop ->
+mask + unit vectors to the box keypoints, PVNet) or ``kp3d`` (RGB crop + depth points -> 3D box
+keypoints by point voting).
 
     python -m training.train_pose --kind kp2d --data training/data/lmo_syn [--resume]
 """
@@ -7,13 +8,16 @@ depth points -> 3D box keypoints by point voting).
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import torch
 from torch.nn import functional as F  # noqa: N812
 
 from training.backbone import WEIGHTS_SOURCE
 from training.datasets import Cache, PoseSet, build_cache
-from training.nets import Keypoints2D, Keypoints3D, MobileKeypoints2D
+from training.nets import Keypoints2D, Keypoints3D, MobileKeypoints2D, MobileVectorField
+from training.paths import CKPT_DIR, WEIGHTS_DIR
 from training.trainer import add_common_args, epoch_loader, train
 
 CONFIGS = {
@@ -27,6 +31,18 @@ CONFIGS = {
         "mask_size": 32,
         "arch": "mobilenetv2",
         "pretrained": WEIGHTS_SOURCE,
+    },
+    # PVNet-style vector fields on lmo-kp2d's trunk (its trained weights are the starting point)
+    "pvnet": {
+        "name": "lmo-pvnet",
+        "size": 128,
+        "padding": 1.2,
+        "num_points": 0,
+        "width": 64,
+        "mask_size": 32,
+        "arch": "mobilenetv2_vf",
+        "pretrained": WEIGHTS_SOURCE,
+        "init_from": "lmo-kp2d",
     },
     # the first bundled kp2d model: from scratch on 64 px crops
     "kp2d_scratch": {
@@ -99,6 +115,39 @@ def kp2d_loss(model: Keypoints2D, batch: dict) -> tuple[torch.Tensor, dict[str, 
     }
 
 
+def unit_vectors_to(kp: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """Unit vectors [B,K,2,M,M] from each cell centre ``cells`` [2,M,M] to each keypoint ``kp``
+    [B,K,2] (both crop-normalised): the vectorfield targets."""
+    d = kp[:, :, :, None, None] - cells
+    return d / d.norm(dim=2, keepdim=True).clamp(min=1e-6)
+
+
+def pvnet_loss(model: MobileVectorField, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    """PVNet's losses on the true class's row: smooth L1 between the predicted (unnormalised)
+    vectors and the unit vectors from each on-object cell to each keypoint (the nearer of the
+    keypoint set and its symmetric twin, per sample), plus the mask's cross-entropy."""
+    vec, logits = model.forward_raw(batch["image"])
+    vec, logits = _rows(vec, batch["cls"]), _rows(logits, batch["cls"])  # [B,K,2,M,M], [B,M,M]
+    on = batch["mask"]
+    cells = torch.stack([model.cell_x, model.cell_y])  # [2,M,M]
+    n_on = on.sum((1, 2)).clamp(min=1.0)
+    per_set = []
+    for key in ("kp2d", "kp2d_sym"):
+        target = unit_vectors_to(batch[key], cells)
+        err = F.smooth_l1_loss(vec, target, reduction="none", beta=0.1).sum(2).mean(1)
+        per_set.append(((err * on).sum((1, 2)) / n_on, target))
+    pick = per_set[1][0] < per_set[0][0]
+    l_vec = torch.where(pick, per_set[1][0], per_set[0][0]).mean()
+    target = torch.where(pick.view(-1, 1, 1, 1, 1), per_set[1][1], per_set[0][1])
+    l_seg = F.binary_cross_entropy_with_logits(logits, on)
+    with torch.no_grad():
+        unit = vec / vec.norm(dim=2, keepdim=True).clamp(min=1e-6)
+        cos = (unit * target).sum(2).clamp(-1.0, 1.0).mean(1)  # [B,M,M]
+        ang = torch.rad2deg(torch.acos(cos))
+        ang_deg = ((ang * on).sum() / on.sum().clamp(min=1.0)).item()
+    return l_vec + l_seg, {"vec": l_vec.item(), "seg": l_seg.item(), "ang_deg": ang_deg}
+
+
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     cls = batch["cls"]
     votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
@@ -122,11 +171,28 @@ def build_model(kind: str, width: int | None = None, pretrained: bool = True) ->
     (when a checkpoint is loaded next)."""
     cfg = CONFIGS[kind]
     w = width or cfg["width"]
+    if cfg.get("arch") == "mobilenetv2_vf":
+        return MobileVectorField(size=cfg["size"], width=w, pretrained=pretrained)
     if cfg.get("arch") == "mobilenetv2":
         return MobileKeypoints2D(size=cfg["size"], width=w, pretrained=pretrained)
     if kind.startswith("kp2d"):
         return Keypoints2D(size=cfg["size"], width=w)
     return Keypoints3D(size=cfg["size"], width=w)
+
+
+def load_trunk(model: torch.nn.Module, path: Path) -> int:
+    """Copy the shared trunk (every parameter of ``path``'s model that ``model`` has with the
+    same name and shape) into ``model``; returns the epoch the source had reached."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ref = model.state_dict()
+    same = {
+        k: v.to(ref[k].dtype)
+        for k, v in ck["model"].items()
+        if k in ref and ref[k].shape == v.shape
+    }
+    model.load_state_dict(same, strict=False)
+    print(f"initialised {len(same)} of {len(ref)} tensors from {path}", file=sys.stderr)
+    return int(ck.get("epoch", 0))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -152,7 +218,11 @@ def main(argv: list[str] | None = None) -> None:
     ]
     crops = sum(len(p) for p in parts)
     model = build_model(a.kind)
-    loss_fn = kp3d_loss if a.kind == "kp3d" else kp2d_loss
+    init = cfg.get("init_from")
+    own = [CKPT_DIR / f"{cfg['name']}.pt", WEIGHTS_DIR / f"{cfg['name']}.fp16.pt"]
+    if init and not any(p.exists() for p in own):  # a first run: start from the trunk's model
+        cfg = {**cfg, "init_epoch": load_trunk(model, WEIGHTS_DIR / f"{init}.fp16.pt")}
+    loss_fn = {"kp3d": kp3d_loss, "pvnet": pvnet_loss}.get(a.kind, kp2d_loss)
     train(
         cfg["name"],
         model,

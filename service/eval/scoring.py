@@ -56,6 +56,7 @@ VSD_THS = tuple(float(x) for x in np.arange(0.05, 0.51, 0.05))
 ADD_TH_FRACTION = 0.1
 AUC_MAX_MM = 100.0
 PROJ_TH_PX = 5.0
+OCCLUDED_VISIB = 0.5  # targets below this visible fraction count as heavily occluded
 RE_TH_DEG, TE_TH_CM = 5.0, 5.0
 DET_IOU = 0.5
 CURVE_THRESHOLDS_MM = tuple(float(x) for x in np.linspace(0.0, AUC_MAX_MM, 101))
@@ -151,9 +152,13 @@ def score_errors(
 
     classic: dict[int, dict[str, np.ndarray]] = {o: {} for o in obj_ids}
     det = {o: [0, 0] for o in obj_ids}
+    occluded: list[tuple[np.ndarray, np.ndarray]] = []  # (ADD / diameter, visib) per target
     for e in errs:
-        for k, v in _classic_errors(e, max(AUC_MAX_MM, ADD_TH_FRACTION * diam[e.obj_id])).items():
+        ce = _classic_errors(e, max(AUC_MAX_MM, ADD_TH_FRACTION * diam[e.obj_id]))
+        for k, v in ce.items():
             classic[e.obj_id][k] = np.concatenate([classic[e.obj_id].get(k, np.zeros(0)), v])
+        visib = np.asarray(e.gt_visib, dtype=np.float64).reshape(-1)
+        occluded.append((ce["add"] / diam[e.obj_id], visib[valid_gts(visib, e.inst_count)]))
         tp, fp = _detections(e)
         det[e.obj_id][0] += tp
         det[e.obj_id][1] += fp
@@ -193,6 +198,18 @@ def score_errors(
     for k in metric_keys:
         vals = [r[k] for r in per_object.values() if r[k] is not None]
         mean_row[k] = float(np.mean(vals)) if vals else None
+    rel_add = np.concatenate([a for a, _ in occluded]) if occluded else np.zeros(0)
+    visib_all = np.concatenate([v for _, v in occluded]) if occluded else np.zeros(0)
+    by_visibility = {}
+    for label, sel in (
+        ("visib<0.5", visib_all < OCCLUDED_VISIB),
+        ("visib>=0.5", visib_all >= OCCLUDED_VISIB),
+    ):
+        n_sel = int(np.sum(sel))
+        by_visibility[label] = {
+            "n_targets": n_sel,
+            "ADD(-S)_0.1d": _ratio(int(np.sum(rel_add[sel] < ADD_TH_FRACTION)), n_sel),
+        }
     tp_all = sum(d[0] for d in det.values())
     fp_all = sum(d[1] for d in det.values())
     return {
@@ -212,5 +229,7 @@ def score_errors(
             "precision": _ratio(tp_all, tp_all + fp_all),
             "recall": _ratio(tp_all, total_valid),
         },
+        # ADD(-S) < 0.1 d pooled over the targets of heavily occluded instances and the rest
+        "by_visibility": by_visibility,
         "curves": curves,
     }

@@ -68,6 +68,18 @@ def _get(outputs: dict[str, np.ndarray], name: str, shape: tuple[int | None, ...
     return a
 
 
+def _map_size(outputs: dict[str, np.ndarray], name: str, crop_size: int) -> int:
+    """The side M of a square output map: the crop's size S or an integer fraction of it."""
+    shape = np.shape(outputs.get(name, ()))
+    m = int(shape[-1]) if len(shape) else crop_size
+    if m < 1 or m > crop_size or crop_size % m:
+        raise InferenceError(
+            f"pose output {name!r} is {m} cells wide: maps must be {crop_size} (the crop size) "
+            "or divide it"
+        )
+    return m
+
+
 def _clip01(x: float) -> float:
     return float(min(max(x, 0.0), 1.0))
 
@@ -166,10 +178,14 @@ def solve_category_cuboid(uv_px: np.ndarray, conf: np.ndarray, ctx: CropContext)
 
 
 def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``mask`` (S, S), ``vectors`` (2K, S, S) -> RANSAC voting -> uncertainty-aware PnP."""
+    """``mask`` (M, M), ``vectors`` (2K, M, M) -> RANSAC voting -> uncertainty-aware PnP.
+
+    The maps are the crop's size (M = S) or coarser (M = S / stride): map cell ``j`` covers crop
+    pixels ``stride*j .. stride*(j+1) - 1``."""
     k, s = len(ctx.obj.keypoints_mm), ctx.input_size
-    mask_p = _get(outputs, "mask", (s, s))
-    vectors = _get(outputs, "vectors", (2 * k, s, s))
+    m = _map_size(outputs, "mask", s)
+    mask_p = _get(outputs, "mask", (m, m))
+    vectors = _get(outputs, "vectors", (2 * k, m, m))
     mask = mask_p >= 0.5
     if int(mask.sum()) < ctx.solver.min_mask_pixels:
         raise DegenerateInput(f"the predicted mask has {int(mask.sum())} pixels", field="mask")
@@ -180,9 +196,10 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         cosine_threshold=ctx.solver.voting_cosine,
         min_pixels=ctx.solver.min_mask_pixels,
     )
-    px_per_map = ctx.window.side / s
-    uv_px = ctx.window.to_image_px(vote.means_px / s)
-    cov_px2 = vote.covariances_px2 * px_per_map**2
+    stride = s / m
+    crop_px = (vote.means_px + 0.5) * stride - 0.5  # map cell centres in crop pixels
+    uv_px = ctx.window.to_image_px(crop_px / s)
+    cov_px2 = vote.covariances_px2 * (stride * ctx.window.side / s) ** 2
     res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
     confidence = float(mask_p[mask].mean()) * float(np.mean(vote.inlier_fraction))
     return _from_pnp(res, confidence, "voting_uncertainty_pnp")

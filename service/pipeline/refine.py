@@ -29,18 +29,20 @@ def visible_points(
     points_per_cell: float = 12.0,
     tolerance_mm: float = 3.0,
 ) -> np.ndarray:
-    """The points of the sample the camera sees at this pose, in the object frame.
+    """Which points of the sample the camera sees at this pose: a (P,) bool mask.
 
     Depth shows only the front surface; matching hidden points too would pull the model off.
     A z-buffer keeps each point within ``tolerance_mm`` of the nearest point in its grid cell;
     cells are sized to hold about ``points_per_cell`` points, since a sparse sample leaves hidden
-    points alone in small cells. ``pts_obj_mm`` (P, 3), ``K`` (3, 3); returns (V, 3).
+    points alone in small cells. ``pts_obj_mm`` (P, 3), ``K`` (3, 3). Every point when fewer
+    than 3 would be kept.
     """
     pts_cam = pts_obj_mm @ R_cam_from_obj.T + t_cam_from_obj_mm
     z = pts_cam[:, 2]
     front = z > 1e-6
+    every = np.ones(len(pts_obj_mm), dtype=bool)
     if front.sum() < 3:
-        return pts_obj_mm
+        return every
     uv = pts_cam[front, :2] / z[front, None] * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
     extent = uv.max(axis=0) - uv.min(axis=0)
     cell_px = max(1.0, float(np.sqrt(max(extent[0] * extent[1], 1.0) * points_per_cell / len(uv))))
@@ -51,7 +53,7 @@ def visible_points(
     np.minimum.at(nearest, key, z[front])
     seen = np.zeros(len(pts_obj_mm), dtype=bool)
     seen[np.flatnonzero(front)] = z[front] <= nearest[key] + tolerance_mm
-    return pts_obj_mm[seen] if seen.sum() >= 3 else pts_obj_mm
+    return seen if seen.sum() >= 3 else every
 
 
 def refine_with_depth(
@@ -63,20 +65,24 @@ def refine_with_depth(
     *,
     max_distance_mm: float,
     iterations: int,
+    normals_obj: np.ndarray | None = None,
 ) -> Refined:
+    """ICP of the sample's visible points onto the observed ones; ``normals_obj`` (P, 3) are
+    the sample's normals (estimated per call from the visible points when not given)."""
     if len(pts_observed_mm) < MIN_OBSERVED_POINTS:
         raise DegenerateInput(
             f"ICP needs at least {MIN_OBSERVED_POINTS} depth points in the box, "
             f"got {len(pts_observed_mm)}",
             field="depth",
         )
-    model = visible_points(pts_obj_mm, R_cam_from_obj, t_cam_from_obj_mm, K)
+    seen = visible_points(pts_obj_mm, R_cam_from_obj, t_cam_from_obj_mm, K)
     res = refine_icp(
-        model,
+        pts_obj_mm[seen],
         pts_observed_mm,
         R_cam_from_obj,
         t_cam_from_obj_mm,
         max_distance_mm=max_distance_mm,
         iterations=iterations,
+        normals_model=None if normals_obj is None else normals_obj[seen],
     )
     return Refined(res.R, res.t_mm, float(res.rmse_mm), float(res.fitness))

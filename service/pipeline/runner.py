@@ -243,6 +243,7 @@ class PosePipeline:
                         q.K,
                         max_distance_mm=self.manifest.solver.icp_max_distance_mm,
                         iterations=self.manifest.solver.icp_iterations,
+                        normals_obj=obj.normals_obj,
                     )
                     R, t_mm, rmse, refined = (
                         ref.R_cam_from_obj,

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from service.errors import ManifestError
+from service.geometry.normals import estimate_normals
 from service.store.manifest import ObjectSetManifest, read_manifest
 
 
@@ -23,6 +24,8 @@ class ObjectModel:
     symmetries_discrete: tuple[np.ndarray, ...]  # each (4, 4), translation in mm
     symmetries_continuous: tuple[dict[str, list[float]], ...]
     pts_obj_mm: np.ndarray | None = field(default=None, repr=False)  # (P, 3) float32
+    # unit normals of pts_obj_mm (P, 3) float64, estimated once at load for point-to-plane ICP
+    normals_obj: np.ndarray | None = field(default=None, repr=False)
     max_instances: int | None = None  # how many can be in one image (None: any number)
     # category-level objects (any cup): the box side (0 x, 1 y, 2 z) whose length sets the
     # scale; None for an object known exactly (docs/model-contracts.md, "Category-level")
@@ -110,6 +113,7 @@ def load_object_set(folder: Path) -> ObjectSet:
                 for s in entry.symmetries_continuous
             ),
             pts_obj_mm=pts,
+            normals_obj=None if pts is None else estimate_normals(pts.astype(np.float64)),
             max_instances=entry.max_instances,
             scale_axis=(
                 "xyz".index(entry.category_level.scale_axis)

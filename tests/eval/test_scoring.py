@@ -189,3 +189,20 @@ def test_without_depth_vsd_is_unavailable(dataset: Path, tmp_path: Path) -> None
     assert s["bop19"]["vsd_available"] is False
     assert s["bop19"]["AR_VSD"] is None
     assert s["bop19"]["AR"] == pytest.approx(1.0)
+
+
+def test_add_is_split_by_visibility(dataset: Path) -> None:
+    """The 0.05-visible gt of image (1, 1) is a target once the targets list two instances."""
+    targets = [Target(1, 0, 1, 1), Target(1, 1, 1, 2), Target(1, 1, 2, 1)]
+    s = _score(dataset, perfect_rows(), targets)
+    assert s["by_visibility"]["visib<0.5"] == {"n_targets": 1, "ADD(-S)_0.1d": 1.0}
+    assert s["by_visibility"]["visib>=0.5"] == {"n_targets": 3, "ADD(-S)_0.1d": 1.0}
+    hidden = _gt(1, 1, 1, 1)
+    rows = [
+        r
+        for r in perfect_rows()
+        if not (r.im_id == 1 and r.obj_id == 1 and np.allclose(r.t_cam_from_obj_mm, hidden.t))
+    ]
+    s = _score(dataset, rows, targets)
+    assert s["by_visibility"]["visib<0.5"]["ADD(-S)_0.1d"] == 0.0
+    assert s["by_visibility"]["visib>=0.5"]["ADD(-S)_0.1d"] == 1.0

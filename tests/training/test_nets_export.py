@@ -107,3 +107,44 @@ def test_pretrained_backbone_models_export_with_dynamic_batch(tmp_path) -> None:
         ref_kp, _ = kp2(torch.from_numpy(crops))
     assert kp.shape == (3, 8, 9, 2) and conf.shape == (3, 8, 9)
     assert np.abs(kp - ref_kp.numpy()).max() < 1e-4
+
+
+def test_vector_field_model_exports_unit_vectors_on_a_stride_4_map(tmp_path) -> None:
+    from training.nets import MobileVectorField
+
+    torch.manual_seed(0)
+    vf = MobileVectorField(size=64, width=16, pretrained=False).eval()
+    crops = np.random.default_rng(3).normal(size=(3, 3, 64, 64)).astype(np.float32)
+    _export(vf, {"image": crops[:2]}, ["mask", "vectors"], tmp_path / "vf.onnx")
+    mask, vec = ort.InferenceSession(str(tmp_path / "vf.onnx")).run(None, {"image": crops})
+    assert mask.shape == (3, 8, 16, 16) and vec.shape == (3, 8, 18, 16, 16)
+    assert np.all((mask >= 0) & (mask <= 1))
+    norms = np.hypot(vec[:, :, 0::2], vec[:, :, 1::2])
+    assert np.allclose(norms, 1.0, atol=1e-4)
+    with torch.no_grad():
+        ref_mask, ref_vec = vf(torch.from_numpy(crops))
+    assert np.abs(vec - ref_vec.numpy()).max() < 1e-4
+
+
+def test_vector_field_targets_vote_back_to_the_keypoints_in_the_service() -> None:
+    """The training targets, given to the service's solver as the model's output, give back
+    the keypoints: the training and the service agree on where each map cell sits."""
+    from service.geometry.transforms import box_keypoints_mm, project_points
+    from service.kinds.solve import CropContext, solve_vectorfield
+    from service.pipeline.preprocess import crop_window
+    from service.store.manifest import SolverSettings
+    from service.store.objects import ObjectModel
+    from service.testing.stores import BOX_MM, DIAMETER_MM, R_TRUE, T_TRUE_MM, K, detection_box
+    from training.nets import MobileVectorField
+    from training.train_pose import unit_vectors_to
+
+    vf = MobileVectorField(size=128, width=8, pretrained=False)
+    obj = ObjectModel(7, "box", DIAMETER_MM, BOX_MM, box_keypoints_mm(BOX_MM), (), ())
+    ctx = CropContext(crop_window(detection_box()[1], 1.2), obj, K, SolverSettings(), 128)
+    kp = ctx.window.to_crop_norm(project_points(obj.keypoints_mm, R_TRUE, T_TRUE_MM, K))
+    cells = torch.stack([vf.cell_x, vf.cell_y])
+    target = unit_vectors_to(torch.from_numpy(kp).float()[None], cells)[0].numpy()
+    m = cells.shape[-1]
+    outputs = {"mask": np.ones((m, m), np.float32), "vectors": target.reshape(-1, m, m)}
+    sol = solve_vectorfield(outputs, ctx)
+    assert np.allclose(sol.t_cam_from_obj_mm, T_TRUE_MM, atol=1.0)
