@@ -9,7 +9,7 @@ PORT ?= 8080
 STORE ?= model_store
 LINT_DIRS := service training benchmarks tests
 
-.PHONY: run test test-fast lint format bench bench-geometry models soak import-objectron clean
+.PHONY: run test test-fast lint format bench bench-gpu bench-geometry models soak import-objectron clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,13 @@ bench-geometry: $(VENV)/.installed-test
 # LitServe baselines, scaling; writes docs/performance.md (about 5 minutes)
 bench: $(VENV)/.installed-bench
 	$(BIN)/python benchmarks/perf_report.py --store $(STORE) $(BENCH_ARGS)
+
+# the GPU section alone (a minute or two; GPU_BENCH_ARGS="--quick"): the store's models and the
+# in-process pipeline on onnxruntime's CUDA provider, printed as markdown; one "skipped" line
+# and exit 0 without it. Needs onnxruntime's GPU build in place of the CPU one (the `gpu` extra,
+# docs/performance.md, "GPU")
+bench-gpu: $(VENV)/.installed-test
+	$(BIN)/python benchmarks/bench_gpu.py --store $(STORE) $(GPU_BENCH_ARGS)
 
 # regenerate the synthetic data, train, export and evaluate the bundled models (about 2.5 hours
 # on 2 CPU cores; resumable: run it again after an interruption); see training/README.md

@@ -1181,6 +1181,14 @@ components:
           title: Outputs
         batching:
           $ref: '#/components/schemas/BatchingOut'
+        execution_provider:
+          anyOf:
+          - type: string
+          - type: 'null'
+          title: Execution Provider
+          description: the onnxruntime execution provider the model runs on (CPUExecutionProvider, CUDAExecutionProvider
+            or TensorrtExecutionProvider; setting onnx.execution_provider); null for a session that is
+            not onnxruntime's
       type: object
       required:
       - name

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.bench_gpu import gpu_markdown, gpu_target
 from service.bench.plot import Series, line_chart, side_by_side, write_png
 from service.bench.report import format_table
 
@@ -78,6 +79,8 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
                 slope <= 0.5,
             )
         )
+    if "gpu" in r:
+        out.append(gpu_target(r["gpu"]))
     return out
 
 
@@ -192,6 +195,8 @@ def write_markdown(r: dict[str, Any], out: Path, img_dir: Path) -> None:
     for s in r["sizes"]:
         L.append(f"| {s['width']}x{s['height']} | {s['megapixels']:.2f} | {s['p50_ms']:.1f} |")
     L += ["", f"![scaling]({rel}/scaling.png)", ""]
+    if "gpu" in r:
+        L += gpu_markdown(r["gpu"], r["command"])
     if r.get("geometry"):
         L += [
             "## Geometry micro-benchmarks",

@@ -5,7 +5,8 @@ In one run on one machine: (1) raw onnxruntime throughput of the pipeline's two 
 ``Runtime`` + ``PosePipeline.estimate``), one frame at a time and N frames concurrently; (3) the
 service over HTTP (``sextant bench`` against a server started here on 127.0.0.1); (4) a naive
 FastAPI app (batch 1, no queues) and the same pipeline under LitServe's batching; (5) scaling with
-objects per image and image size; then the geometry micro-benchmarks, and the targets.
+objects per image and image size; then the geometry micro-benchmarks, the GPU section (1 and 2
+on onnxruntime's CUDA provider, ``bench_gpu.py``; skipped without one) and the targets.
 
     python benchmarks/perf_report.py [--store model_store] [--inputs examples] [--quick]
 
@@ -33,6 +34,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.bench_gpu import gpu_section  # noqa: E402
 from benchmarks.perf_http import http_sections  # noqa: E402
 from benchmarks.perf_inprocess import Frame, inprocess_sections  # noqa: E402
 from benchmarks.perf_markdown import evaluate_targets, write_markdown, write_plots  # noqa: E402
@@ -147,6 +149,9 @@ def main(argv: list[str] | None = None) -> int:
         }
         r.update(asyncio.run(inprocess_sections(store, a.pipeline, frames, a)))
         r["settings"] = {"intra_op_threads": r.pop("intra_op_threads")}
+        # one line and no figures without onnxruntime's CUDA provider (benchmarks/bench_gpu.py)
+        r["gpu"] = asyncio.run(gpu_section(store, a.pipeline, frames, a))
+        print(f"[perf] {r['gpu'].get('skipped') or 'GPU section done'}", file=sys.stderr)
         http_sections(store, inputs, r, a)
         r["geometry"] = None if a.no_geometry else geometry_section()
         r["targets"] = evaluate_targets(r)

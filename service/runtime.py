@@ -95,7 +95,10 @@ class Runtime:
     ) -> None:
         self.settings = settings
         factory = session_factory or onnx_session_factory(
-            settings.onnx.intra_op_threads, settings.onnx.inter_op_threads
+            settings.onnx.intra_op_threads,
+            settings.onnx.inter_op_threads,
+            execution_provider=settings.onnx.execution_provider,
+            device_id=settings.onnx.device_id,
         )
         self.store = store or load_store(
             settings.store, factory, default_pipeline=settings.default_pipeline

@@ -11,7 +11,7 @@ import json
 import os
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -22,6 +22,11 @@ from service.cpus import available_cpus
 class OnnxSettings(BaseModel):
     intra_op_threads: int = Field(default_factory=available_cpus, ge=1)
     inter_op_threads: int = Field(default=1, ge=1)
+    # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
+    # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu
+    execution_provider: Literal["cpu", "cuda", "tensorrt"] = "cpu"
+    # the GPU those two use
+    device_id: int = Field(default=0, ge=0)
 
 
 class BatchingSettings(BaseModel):

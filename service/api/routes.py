@@ -265,6 +265,7 @@ def _model_out(rt: Runtime, m: LoadedModel) -> ModelOut:
             max_delay_ms=cfg.max_delay_ms,
             queue_size=cfg.queue_size,
         ),
+        execution_provider=getattr(m.session, "execution_provider", None),
     )
 
 

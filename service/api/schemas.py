@@ -118,6 +118,12 @@ class ModelOut(BaseModel):
     inputs: list[TensorOut]
     outputs: list[TensorOut]
     batching: BatchingOut
+    execution_provider: str | None = Field(
+        default=None,
+        description="the onnxruntime execution provider the model runs on "
+        "(CPUExecutionProvider, CUDAExecutionProvider or TensorrtExecutionProvider; setting "
+        "onnx.execution_provider); null for a session that is not onnxruntime's",
+    )
 
 
 class ObjectOut(BaseModel):

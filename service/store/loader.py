@@ -10,7 +10,13 @@ from service.errors import ManifestError, StoreError
 from service.store.contracts import check_contract, keypoint_count
 from service.store.manifest import ModelManifest, PipelineManifest, read_manifest
 from service.store.objects import ObjectSet, load_object_set
-from service.store.sessions import GraphTensor, InferenceSession, OnnxSession, check_graph_matches
+from service.store.sessions import (
+    GraphTensor,
+    InferenceSession,
+    OnnxSession,
+    check_graph_matches,
+    check_provider_available,
+)
 
 SessionFactory = Callable[[Path], InferenceSession]
 
@@ -32,10 +38,24 @@ class Store:
     default_pipeline: str
 
 
-def onnx_session_factory(intra_op_threads: int, inter_op_threads: int) -> SessionFactory:
+def onnx_session_factory(
+    intra_op_threads: int,
+    inter_op_threads: int,
+    *,
+    execution_provider: str = "cpu",
+    device_id: int = 0,
+) -> SessionFactory:
+    """Sessions on ``execution_provider`` (``onnx.execution_provider``); a provider that this
+    onnxruntime build does not offer is refused here, before any model is read."""
+    check_provider_available(execution_provider)
+
     def make(path: Path) -> InferenceSession:
         return OnnxSession(
-            path, intra_op_threads=intra_op_threads, inter_op_threads=inter_op_threads
+            path,
+            intra_op_threads=intra_op_threads,
+            inter_op_threads=inter_op_threads,
+            execution_provider=execution_provider,
+            device_id=device_id,
         )
 
     return make

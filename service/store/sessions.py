@@ -6,14 +6,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
-from service.errors import InferenceError, ManifestError, StoreError
+from service.errors import InferenceError, ManifestError, SettingsError, StoreError
 from service.store.manifest import ModelManifest, TensorSpec
 
 _ORT_DTYPES = {
@@ -36,23 +36,95 @@ class GraphTensor:
     dtype: str
 
 
-class OnnxSession:
-    """An onnxruntime CPU session with the store's thread settings."""
+# onnx.execution_provider -> the onnxruntime provider it asks for
+PROVIDER_NAMES = {
+    "cpu": "CPUExecutionProvider",
+    "cuda": "CUDAExecutionProvider",
+    "tensorrt": "TensorrtExecutionProvider",
+}
 
-    def __init__(self, path: Path, *, intra_op_threads: int, inter_op_threads: int) -> None:
+Provider = str | tuple[str, dict[str, Any]]
+
+
+def _provider_name(execution_provider: str) -> str:
+    if execution_provider not in PROVIDER_NAMES:
+        raise SettingsError(
+            f"onnx.execution_provider {execution_provider!r} is none of {', '.join(PROVIDER_NAMES)}"
+        )
+    return PROVIDER_NAMES[execution_provider]
+
+
+def provider_list(execution_provider: str, device_id: int = 0) -> list[Provider]:
+    """The ``providers`` argument of ``onnxruntime.InferenceSession`` for the setting: the asked
+    provider first, then those that take the nodes it cannot run (TensorRT -> CUDA -> CPU)."""
+    _provider_name(execution_provider)
+    cuda: Provider = ("CUDAExecutionProvider", {"device_id": device_id})
+    if execution_provider == "cuda":
+        return [cuda, "CPUExecutionProvider"]
+    if execution_provider == "tensorrt":
+        trt = {"device_id": device_id, "trt_fp16_enable": False}  # the graphs' own precision
+        return [("TensorrtExecutionProvider", trt), cuda, "CPUExecutionProvider"]
+    return ["CPUExecutionProvider"]
+
+
+def _missing_provider(execution_provider: str, have: Sequence[str], where: str) -> SettingsError:
+    wanted = _provider_name(execution_provider)
+    return SettingsError(
+        f"onnx.execution_provider is {execution_provider!r}, which needs onnxruntime's {wanted}, "
+        f"but {where} has only: {', '.join(have) or 'none'}. Install the GPU build "
+        "(`pip uninstall onnxruntime && pip install onnxruntime-gpu`, the `gpu` extra) with the "
+        "CUDA and cuDNN libraries it needs, or set onnx.execution_provider to 'cpu'"
+    )
+
+
+def check_provider_available(
+    execution_provider: str, available: Sequence[str] | None = None
+) -> None:
+    """Refuse (``SettingsError``) a provider that this onnxruntime build does not offer."""
+    if available is None:
         import onnxruntime as ort
 
+        available = ort.get_available_providers()
+    if _provider_name(execution_provider) not in available:
+        raise _missing_provider(execution_provider, available, "this onnxruntime build")
+
+
+class OnnxSession:
+    """An onnxruntime session with the store's thread and execution-provider settings.
+
+    On CUDA and TensorRT a call goes through an IO binding (inputs from host memory, outputs
+    allocated by onnxruntime on the device and copied back once); on the CPU it is a plain
+    ``session.run``.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        intra_op_threads: int,
+        inter_op_threads: int,
+        execution_provider: str = "cpu",
+        device_id: int = 0,
+        io_binding: bool | None = None,
+    ) -> None:
+        import onnxruntime as ort
+
+        providers = provider_list(execution_provider, device_id)
+        check_provider_available(execution_provider)
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = intra_op_threads
         opts.inter_op_num_threads = inter_op_threads
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.log_severity_level = 3
         try:
-            self._sess = ort.InferenceSession(
-                str(path), sess_options=opts, providers=["CPUExecutionProvider"]
-            )
+            self._sess = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
         except Exception as exc:  # onnxruntime raises its own untyped errors
             raise StoreError(f"{path}: onnxruntime cannot load the model ({exc})") from None
+        # onnxruntime drops a provider whose libraries fail to load, with only a log line
+        active = list(self._sess.get_providers())
+        if PROVIDER_NAMES[execution_provider] not in active:
+            raise _missing_provider(execution_provider, active, f"the session for {path}")
+        self.execution_provider = active[0]
         self.path = path
         self.inputs = [
             GraphTensor(i.name, tuple(i.shape), _ORT_DTYPES.get(i.type, i.type))
@@ -63,15 +135,33 @@ class OnnxSession:
             for o in self._sess.get_outputs()
         ]
         self._output_names = [o.name for o in self.outputs]
+        on_gpu = execution_provider != "cpu"
+        self._io_binding = on_gpu if io_binding is None else io_binding
+        self._device = ("cuda", device_id) if on_gpu else ("cpu", 0)
 
     def run(self, inputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         try:
-            values = self._sess.run(self._output_names, dict(inputs))
+            if self._io_binding:
+                values = self._run_bound(inputs)
+            else:
+                values = self._sess.run(self._output_names, dict(inputs))
         except Exception as exc:
             raise InferenceError(
                 f"{self.path.parent.parent.name}: model call failed ({exc})"
             ) from None
         return dict(zip(self._output_names, values, strict=True))
+
+    def _run_bound(self, inputs: Mapping[str, np.ndarray]) -> list[np.ndarray]:
+        """One call through an IO binding: the batch is copied to the device once, the outputs
+        stay where onnxruntime allocated them until ``copy_outputs_to_cpu``."""
+        binding = self._sess.io_binding()
+        for name, value in inputs.items():
+            binding.bind_cpu_input(name, np.ascontiguousarray(value))
+        device_type, device_id = self._device
+        for name in self._output_names:
+            binding.bind_output(name, device_type, device_id)
+        self._sess.run_with_iobinding(binding)
+        return list(binding.copy_outputs_to_cpu())
 
 
 def check_graph_matches(
