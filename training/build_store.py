@@ -35,7 +35,19 @@ SOLVER = {
     "min_mask_pixels": 20,
 }
 N_SURFACE_POINTS = 2000
-POSE_KINDS = {"lmo-kp2d": "keypoints2d", "lmo-kp3d": "keypoints3d", "lmo-pvnet": "vectorfield"}
+# pipelines named after their pose model, written when it has been exported
+TRAINED_LATER = {
+    "lmo-pvnet": "LM-O objects from RGB, PVNet-style: detector + mask and unit vectors to the "
+    "box keypoints, RANSAC voting + uncertainty-aware PnP",
+    "lmo-nocs": "LM-O objects from RGB-D, NOCS-style: detector + normalised object coordinates "
+    "per cell, Umeyama with scale onto the depth points (pose and size)",
+}
+POSE_KINDS = {
+    "lmo-kp2d": "keypoints2d",
+    "lmo-kp3d": "keypoints3d",
+    "lmo-pvnet": "vectorfield",
+    "lmo-nocs": "nocs",
+}
 
 
 def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
@@ -101,20 +113,20 @@ def write_pipelines(store: Path) -> None:
             "solver": SOLVER,
         },
     ]
-    if (store / "models" / "lmo-pvnet").is_dir():
-        pipes.append(
-            {
-                "name": "lmo-pvnet",
-                "version": "1",
-                "default": False,
-                "description": "LM-O objects from RGB, PVNet-style: detector + mask and unit "
-                "vectors to the box keypoints, RANSAC voting + uncertainty-aware PnP",
-                "detector": "lmo-detector",
-                "pose_model": "lmo-pvnet",
-                "object_set": "lmo",
-                "solver": SOLVER,
-            }
-        )
+    for name, description in TRAINED_LATER.items():  # once their models are exported
+        if (store / "models" / name).is_dir():
+            pipes.append(
+                {
+                    "name": name,
+                    "version": "1",
+                    "default": False,
+                    "description": description,
+                    "detector": "lmo-detector",
+                    "pose_model": name,
+                    "object_set": "lmo",
+                    "solver": SOLVER,
+                }
+            )
     for p in pipes:
         (root / f"{p['name']}.json").write_text(json.dumps(p, indent=1) + "\n")
 

@@ -17,6 +17,7 @@ import torch
 from torch.utils.data import Dataset
 
 from service.eval.bop_io import BopDataset
+from service.kinds.crop import CropWindow
 from service.pipeline.preprocess import crop_and_resize, crop_window
 from training.crops import box_points, normalise, xyxy_from_xywh
 from training.lmo import OBJ_IDS, all_keypoints_mm, models_info
@@ -211,13 +212,51 @@ def jitter_box(rng: np.random.Generator, box_xyxy: np.ndarray, amount: float) ->
     return np.array([cx - w2 / 2, cy - h2 / 2, cx + w2 / 2, cy + h2 / 2])
 
 
+def cell_pixels(win: CropWindow, m: int, s: int) -> tuple[np.ndarray, np.ndarray]:
+    """Image pixel coordinates (u, v), each [m, m], of the centres of an m x m map over the
+    window's s x s crop (cell j covers crop pixels stride*j .. stride*(j+1) - 1, as the
+    service's solvers place them)."""
+    stride = s / m
+    crop_px = (np.arange(m) + 0.5) * stride - 0.5
+    uu, vv = np.meshgrid(win.x0 + crop_px * win.side / s, win.y0 + crop_px * win.side / s)
+    return uu, vv
+
+
+def nocs_targets(
+    depth_mm: np.ndarray,
+    on_object: np.ndarray,
+    K: np.ndarray,
+    R: np.ndarray,
+    t_mm: np.ndarray,
+    uu: np.ndarray,
+    vv: np.ndarray,
+    box: tuple[np.ndarray, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """NOCS targets [3, m, m] and their validity [m, m] at the cell pixels (uu, vv): each cell's
+    depth point in the object frame, ``(x - c_box) / d + 0.5`` with ``box = (c_box, d)``;
+    valid where the pixel is on the instance (``on_object`` [H, W] bool) with depth."""
+    h, w = depth_mm.shape
+    ui, vi = np.rint(uu).astype(np.int64), np.rint(vv).astype(np.int64)
+    inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+    uc, vc = np.clip(ui, 0, w - 1), np.clip(vi, 0, h - 1)
+    z = np.where(inside, depth_mm[vc, uc], 0).astype(np.float64)
+    valid = inside & on_object[vc, uc] & (z > 0)
+    cam = np.stack([(uu - K[0, 2]) * z / K[0, 0], (vv - K[1, 2]) * z / K[1, 1], z], axis=-1)
+    obj = (cam - t_mm) @ R  # R^T (x - t), row-wise
+    centre, diag = box
+    nocs = ((obj - centre) / diag + 0.5).transpose(2, 0, 1)
+    return np.where(valid, nocs, 0.0).astype(np.float32), valid.astype(np.float32)
+
+
 class PoseSet(Dataset):
     """Crops (and depth points) of single instances with their keypoint targets.
 
     Returns dict: image [3,S,S], cls, kp2d [K,2] crop-normalised (and kp2d_sym: the keypoints
     under the object's symmetry, equal to kp2d for non-symmetric objects), with mask_size the
     visible mask of the crop [mask_size, mask_size] (float 0/1); with num_points also kp3d [K,3]
-    metres minus the point centroid (and kp3d_sym), points [N,3], point_on_obj [N] (float 0/1).
+    metres minus the point centroid (and kp3d_sym), points [N,3], point_on_obj [N] (float 0/1);
+    with ``nocs`` (and mask_size) also nocs [3,m,m] (and nocs_sym) and nocs_valid [m,m], the
+    normalised object coordinates of each mask cell's depth point (:func:`nocs_targets`).
     Keypoints come from the LM-O models_info of ``lmo_dir`` (see ``training.lmo``).
     """
 
@@ -233,22 +272,32 @@ class PoseSet(Dataset):
         jitter: float = 0.15,
         mask_size: int = 0,
         lmo_dir: str | Path | None = None,
+        nocs: bool = False,
     ) -> None:
         self.c, self.size, self.pad, self.n = cache, size, padding, num_points
-        self.mask_size = mask_size
+        self.mask_size, self.nocs = mask_size, nocs
         self.augment, self.seed, self.jitter = augment, seed, jitter
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
         self.kp_mm = all_keypoints_mm(lmo_dir).astype(np.float64)
-        # keypoints under each object's first discrete symmetry (itself when there is none): the
-        # losses take the nearer of the two, so symmetric objects have one well-defined target
+        # each object's first discrete symmetry (identity when there is none): the losses take
+        # the nearer of a target and its twin under it, so symmetric objects have one target
         info = models_info(lmo_dir)
-        self.kp_sym_mm = self.kp_mm.copy()
-        for ci, o in enumerate(OBJ_IDS):
-            syms = info[o].get("symmetries_discrete", [])
-            if syms:
-                S = np.array(syms[0], np.float64).reshape(4, 4)
-                self.kp_sym_mm[ci] = self.kp_mm[ci] @ S[:3, :3].T + S[:3, 3]
+        self.sym = [
+            np.array(info[o]["symmetries_discrete"][0], np.float64).reshape(4, 4)
+            if info[o].get("symmetries_discrete")
+            else np.eye(4)
+            for o in OBJ_IDS
+        ]
+        self.kp_sym_mm = np.stack(
+            [kp @ S[:3, :3].T + S[:3, 3] for kp, S in zip(self.kp_mm, self.sym, strict=True)]
+        )
+        # NOCS boxes: (centre, diagonal) of each object's box, mm
+        self.nocs_box = []
+        for o in OBJ_IDS:
+            lo = np.array([info[o][k] for k in ("min_x", "min_y", "min_z")], np.float64)
+            size = np.array([info[o][k] for k in ("size_x", "size_y", "size_z")], np.float64)
+            self.nocs_box.append((lo + size / 2, float(np.linalg.norm(size))))
         self.epoch = 0
 
     def __len__(self) -> int:
@@ -278,9 +327,22 @@ class PoseSet(Dataset):
             out["kp2d" + suffix] = torch.from_numpy(kp2d.astype(np.float32))
             kp_cam[suffix] = kp_cam_mm
         if self.mask_size:
-            lab = (np.asarray(self.c.inst[f]) == row["k"] + 1).astype(np.uint8) * 255
+            on_obj = np.asarray(self.c.inst[f]) == row["k"] + 1
+            lab = on_obj.astype(np.uint8) * 255
             m = crop_and_resize(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
             out["mask"] = torch.from_numpy((m > 127).astype(np.float32))
+            if self.nocs:
+                uu, vv = cell_pixels(win, self.mask_size, self.size)
+                depth = np.asarray(self.c.depth[f])
+                S = self.sym[row["cls"]]
+                box = self.nocs_box[row["cls"]]
+                for suffix, (Rs, ts) in (
+                    ("", (R, row["t_mm"])),
+                    ("_sym", (R @ S[:3, :3], R @ S[:3, 3] + row["t_mm"])),
+                ):
+                    nocs, valid = nocs_targets(depth, on_obj, K, Rs, ts, uu, vv, box)
+                    out["nocs" + suffix] = torch.from_numpy(nocs)
+                out["nocs_valid"] = torch.from_numpy(valid)
         if self.n > 0:
             depth = np.asarray(self.c.depth[f])
             pts, c, v, u = box_points(depth, K, box, self.n, rng if self.augment else None)

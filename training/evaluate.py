@@ -34,7 +34,7 @@ from training.paths import CKPT_DIR
 
 __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator"]
 
-PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet")
+PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet", "lmo-nocs")
 
 
 def recording_estimator(runner: InProcessPipeline, detections: list[list[Detection]]) -> Any:

@@ -64,11 +64,12 @@ def example_inputs(name: str, extra: dict, batch: int, seed: int = 0) -> dict[st
 
 
 # training.train_pose config for a checkpoint's recorded architecture
-_POSE_KINDS = {"mobilenetv2": "kp2d", "mobilenetv2_vf": "pvnet"}
+_POSE_KINDS = {"mobilenetv2": "kp2d", "mobilenetv2_vf": "pvnet", "mobilenetv2_nocs": "nocs"}
 # the ONNX output names of each model (docs/model-contracts.md)
 OUTPUT_NAMES = {
     "lmo-detector": ["output0"],
     "lmo-pvnet": ["mask", "vectors"],
+    "lmo-nocs": ["nocs", "mask"],
 }
 
 
@@ -174,7 +175,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d", "lmo-pvnet"]
+    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d", "lmo-pvnet", "lmo-nocs"]
     for n in names:
         info = export_one(n, Path(a.store), a.threads)
         print(

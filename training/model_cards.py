@@ -84,6 +84,20 @@ ARCH_PRETRAINED = {
         "BCE on the true class's mask. Trained on crops of ground-truth visible boxes jittered "
         "by +-15%."
     ),
+    "lmo-nocs": (
+        "NOCS maps (Wang et al. 2019; P2T-Net's representation) on lmo-kp2d's trunk (the same "
+        "MobileNetV2 strides 4/8/16 of the 128 px crop, blocks 0-6 frozen, a stride-4 map of "
+        "32 x 32 cells), initialised from the trained lmo-kp2d weights, with two new 1x1 heads: "
+        "per class an object-mask logit and 3 normalised object coordinates (sigmoid), "
+        "`(x_obj - c_box) / d + 0.5` with `d` the box diagonal. Outputs `nocs [B,8,3,32,32]` "
+        "and `mask [B,8,32,32]`; the service looks up each mask cell's depth pixel and fits "
+        "Umeyama with scale (RANSAC), giving pose and size. The input is RGB only; depth "
+        "enters at the fit. Targets: each cell's depth point in the object frame from the "
+        "ground-truth pose. Losses: smooth L1 (beta 0.05) on the coordinates of object cells "
+        "with depth, the nearer of the target and its twin under the object's symmetry, plus "
+        "BCE on the true class's mask. Trained on crops of ground-truth visible boxes jittered "
+        "by +-15%."
+    ),
 }
 
 ROUNDS = {
@@ -102,6 +116,12 @@ ROUNDS = {
         "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 100 --anneal-minutes 99 --threads 1 --resume` (starts from "
+        "`training/weights/lmo-kp2d.fp16.pt`)"
+    ),
+    "lmo-nocs": (
+        "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "
+        "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
+        "--max-minutes MIN --anneal-minutes MIN-1 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`)"
     ),
 }
@@ -132,6 +152,7 @@ PIPE = {
     "lmo-kp2d": "lmo-rgb (default; PnP)",
     "lmo-kp3d": "lmo-rgbd (Kabsch)",
     "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
+    "lmo-nocs": "lmo-nocs (RGB-D; Umeyama with scale)",
 }
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}

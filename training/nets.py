@@ -297,6 +297,31 @@ class MobileVectorField(MobileKeypoints2D):
         return torch.sigmoid(logits), vec.reshape(B, C, 2 * K, m, m)
 
 
+class MobileNOCS(MobileKeypoints2D):
+    """NOCS model on :class:`MobileKeypoints2D`'s trunk (started from a trained ``lmo-kp2d``):
+    per class an object mask and normalised object coordinates at every cell of the stride-4
+    map; the service fits them to the depth points with Umeyama.
+
+    forward(image [B,3,S,S]) -> (nocs [B,C,3,M,M] in 0..1, mask [B,C,M,M] probability), M = S/4.
+    """
+
+    def __init__(self, size: int = 128, width: int = 64, **trunk: Any) -> None:
+        super().__init__(size=size, width=width, **trunk)
+        del self.offset, self.weight, self.seg, self.grid_x, self.grid_y
+        self.nocs = nn.Conv2d(width, self.c * 3, 1)
+        self.mask = nn.Conv2d(width, self.c, 1)
+
+    def forward_raw(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(NOCS logits [B,C,3,M,M], mask logits [B,C,M,M])."""
+        u4 = self.features4(image)
+        B, _, m, _ = u4.shape
+        return self.nocs(u4).view(B, self.c, 3, m, m), self.mask(u4)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
+        nocs, logits = self.forward_raw(image)
+        return torch.sigmoid(nocs), torch.sigmoid(logits)
+
+
 class Keypoints3D(nn.Module):
     """RGB crop [B,3,S,S] + points [B,N,3] (m, minus centroid) -> keypoints [B,C,K,3] (m, minus
     centroid) and confidence [B,C,K].

@@ -16,7 +16,13 @@ from torch.nn import functional as F  # noqa: N812
 
 from training.backbone import WEIGHTS_SOURCE
 from training.datasets import Cache, PoseSet, build_cache
-from training.nets import Keypoints2D, Keypoints3D, MobileKeypoints2D, MobileVectorField
+from training.nets import (
+    Keypoints2D,
+    Keypoints3D,
+    MobileKeypoints2D,
+    MobileNOCS,
+    MobileVectorField,
+)
 from training.paths import CKPT_DIR, WEIGHTS_DIR
 from training.trainer import add_common_args, epoch_loader, train
 
@@ -41,6 +47,19 @@ CONFIGS = {
         "width": 64,
         "mask_size": 32,
         "arch": "mobilenetv2_vf",
+        "pretrained": WEIGHTS_SOURCE,
+        "init_from": "lmo-kp2d",
+    },
+    # NOCS maps on lmo-kp2d's trunk; the service fits them to the depth (Umeyama with scale)
+    "nocs": {
+        "name": "lmo-nocs",
+        "size": 128,
+        "padding": 1.2,
+        "num_points": 0,
+        "width": 64,
+        "mask_size": 32,
+        "nocs": True,
+        "arch": "mobilenetv2_nocs",
         "pretrained": WEIGHTS_SOURCE,
         "init_from": "lmo-kp2d",
     },
@@ -148,6 +167,33 @@ def pvnet_loss(model: MobileVectorField, batch: dict) -> tuple[torch.Tensor, dic
     return l_vec + l_seg, {"vec": l_vec.item(), "seg": l_seg.item(), "ang_deg": ang_deg}
 
 
+def nocs_loss(model: MobileNOCS, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    """On the true class's row: smooth L1 between predicted and target coordinates at the
+    object cells with depth (the nearer of the target and its symmetric twin, per sample, as
+    NOCS does for symmetric objects), plus the mask's cross-entropy."""
+    raw, logits = model.forward_raw(batch["image"])
+    nocs = torch.sigmoid(_rows(raw, batch["cls"]))  # [B,3,M,M]
+    logits = _rows(logits, batch["cls"])
+    valid = batch["nocs_valid"]
+    n = valid.sum((1, 2)).clamp(min=1.0)
+    per = [
+        (F.smooth_l1_loss(nocs, batch[k], reduction="none", beta=0.05).sum(1) * valid).sum((1, 2))
+        / n
+        for k in ("nocs", "nocs_sym")
+    ]
+    l_nocs = torch.minimum(per[0], per[1]).mean()
+    l_seg = F.binary_cross_entropy_with_logits(logits, batch["mask"])
+    with torch.no_grad():
+        err = torch.minimum(
+            *[((nocs - batch[k]).norm(dim=1) * valid).sum((1, 2)) / n for k in ("nocs", "nocs_sym")]
+        )
+    return 10.0 * l_nocs + l_seg, {
+        "nocs": l_nocs.item(),
+        "seg": l_seg.item(),
+        "err": err.mean().item(),
+    }
+
+
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     cls = batch["cls"]
     votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
@@ -171,6 +217,8 @@ def build_model(kind: str, width: int | None = None, pretrained: bool = True) ->
     (when a checkpoint is loaded next)."""
     cfg = CONFIGS[kind]
     w = width or cfg["width"]
+    if cfg.get("arch") == "mobilenetv2_nocs":
+        return MobileNOCS(size=cfg["size"], width=w, pretrained=pretrained)
     if cfg.get("arch") == "mobilenetv2_vf":
         return MobileVectorField(size=cfg["size"], width=w, pretrained=pretrained)
     if cfg.get("arch") == "mobilenetv2":
@@ -213,6 +261,7 @@ def main(argv: list[str] | None = None) -> None:
             augment=True,
             seed=a.seed,
             mask_size=cfg.get("mask_size", 0),
+            nocs=cfg.get("nocs", False),
         )
         for s in splits
     ]
@@ -222,7 +271,7 @@ def main(argv: list[str] | None = None) -> None:
     own = [CKPT_DIR / f"{cfg['name']}.pt", WEIGHTS_DIR / f"{cfg['name']}.fp16.pt"]
     if init and not any(p.exists() for p in own):  # a first run: start from the trunk's model
         cfg = {**cfg, "init_epoch": load_trunk(model, WEIGHTS_DIR / f"{init}.fp16.pt")}
-    loss_fn = {"kp3d": kp3d_loss, "pvnet": pvnet_loss}.get(a.kind, kp2d_loss)
+    loss_fn = {"kp3d": kp3d_loss, "pvnet": pvnet_loss, "nocs": nocs_loss}.get(a.kind, kp2d_loss)
     train(
         cfg["name"],
         model,

@@ -80,6 +80,19 @@ def _map_size(outputs: dict[str, np.ndarray], name: str, crop_size: int) -> int:
     return m
 
 
+def _cell_centres_px(
+    window: CropWindow, x: np.ndarray, y: np.ndarray, m: int, s: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Image pixels (u, v) of map coordinates (x, y) of an m x m map over the s x s crop: cell
+    j covers crop pixels stride*j .. stride*(j+1) - 1, its centre is crop pixel
+    (j + 0.5) * stride - 0.5 (crop pixel i sits at image x0 + i * side / s)."""
+    stride = s / m
+    scale = window.side / s
+    u = window.x0 + ((np.asarray(x, np.float64) + 0.5) * stride - 0.5) * scale
+    v = window.y0 + ((np.asarray(y, np.float64) + 0.5) * stride - 0.5) * scale
+    return u, v
+
+
 def _clip01(x: float) -> float:
     return float(min(max(x, 0.0), 1.0))
 
@@ -196,10 +209,9 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         cosine_threshold=ctx.solver.voting_cosine,
         min_pixels=ctx.solver.min_mask_pixels,
     )
-    stride = s / m
-    crop_px = (vote.means_px + 0.5) * stride - 0.5  # map cell centres in crop pixels
-    uv_px = ctx.window.to_image_px(crop_px / s)
-    cov_px2 = vote.covariances_px2 * (stride * ctx.window.side / s) ** 2
+    u, v = _cell_centres_px(ctx.window, vote.means_px[:, 0], vote.means_px[:, 1], m, s)
+    uv_px = np.stack([u, v], axis=1)
+    cov_px2 = vote.covariances_px2 * (ctx.window.side / m) ** 2
     res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
     confidence = float(mask_p[mask].mean()) * float(np.mean(vote.inlier_fraction))
     return _from_pnp(res, confidence, "voting_uncertainty_pnp")
@@ -255,16 +267,16 @@ def solve_densepose(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solutio
 
 
 def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``nocs`` (3, S, S), ``mask`` (S, S) + the depth image -> Umeyama-RANSAC with scale."""
+    """``nocs`` (3, M, M), ``mask`` (M, M) + the depth image -> Umeyama-RANSAC with scale; the
+    maps are the crop's size or coarser, as for :func:`solve_vectorfield`."""
     if ctx.depth_mm is None:
         raise DegenerateInput("nocs needs a depth image", field="depth")
     s = ctx.input_size
-    nocs = _get(outputs, "nocs", (3, s, s))
-    mask_p = _get(outputs, "mask", (s, s))
+    m = _map_size(outputs, "mask", s)
+    nocs = _get(outputs, "nocs", (3, m, m))
+    mask_p = _get(outputs, "mask", (m, m))
     rows, cols = np.nonzero(mask_p >= 0.5)
-    # map pixel (row i, col j) sits at image (x0 + j*side/S, y0 + i*side/S)
-    u = ctx.window.x0 + cols * (ctx.window.side / s)
-    v = ctx.window.y0 + rows * (ctx.window.side / s)
+    u, v = _cell_centres_px(ctx.window, cols, rows, m, s)
     h, w = ctx.depth_mm.shape
     ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
     inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)

@@ -75,3 +75,26 @@ def test_detector_set_letterboxes_the_visible_box(cache: Cache) -> None:
     assert tuple(image.shape) == (3, 256, 320)
     s = 0.5  # 640 x 480 into 320 x 256: scale 0.5, 8 px padding above and below
     assert np.allclose(boxes.numpy(), [[0, 330 * s, 200 * s + 8, 400 * s, 260 * s + 8]])
+
+
+def test_nocs_targets_fit_back_to_the_pose_in_the_service(cache: Cache, lmo_dir: Path) -> None:
+    """The NOCS targets of a crop, given to the service's solver as a 16 x 16 map of a 64 px
+    crop with the frame's depth, give back the true pose: training and service agree on the
+    cell pixels and the NOCS box."""
+    from service.kinds.solve import CropContext, solve_nocs
+    from service.store.manifest import SolverSettings
+    from service.store.objects import ObjectModel
+
+    item = PoseSet(cache, 64, 1.2, 0, augment=False, mask_size=16, nocs=True, lmo_dir=lmo_dir)[0]
+    valid = item["nocs_valid"].numpy()
+    assert valid.shape == (16, 16) and valid.sum() > 100
+    assert np.array_equal(item["nocs"].numpy(), item["nocs_sym"].numpy())  # ape: no symmetry
+    info = models_info(lmo_dir)[1]
+    box = {k: info[k] for k in ("min_x", "min_y", "min_z", "size_x", "size_y", "size_z")}
+    obj = ObjectModel(1, "ape", info["diameter"], box, box_keypoints_mm(info), (), ())
+    window = crop_window((330.0, 200.0, 400.0, 260.0), 1.2)
+    depth = np.asarray(cache.depth[0]).astype(np.float32)
+    ctx = CropContext(window, obj, K, SolverSettings(), 64, depth_mm=depth)
+    sol = solve_nocs({"nocs": item["nocs"].numpy(), "mask": valid}, ctx)
+    assert np.allclose(sol.R_cam_from_obj, R, atol=1e-6)
+    assert np.allclose(sol.t_cam_from_obj_mm, T_MM, atol=1e-3)
