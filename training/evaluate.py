@@ -32,7 +32,7 @@ from training.bop_write import copy_models
 from training.lmo import OBJ_NAMES, add_lmo_dir_arg
 from training.paths import CKPT_DIR
 
-__all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator"]
+__all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator", "side_by_side"]
 
 PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet", "lmo-nocs")
 
@@ -180,6 +180,41 @@ def markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+SIDE_BY_SIDE = (  # (column, key of mean_over_objects)
+    ("ADD(-S) < 0.1 d", "ADD(-S)_0.1d"),
+    ("ADD(-S) AUC", "ADD(-S)_AUC"),
+    ("2D proj 5 px", "proj_5px"),
+    ("5°5cm", "5deg5cm"),
+    ("AR_MSSD", "AR_MSSD"),
+    ("AR_MSPD", "AR_MSPD"),
+    ("det P", "det_precision"),
+    ("det R", "det_recall"),
+)
+
+
+def side_by_side(summary: dict[str, Any]) -> str:
+    """One row per pipeline: the means over objects of the classic and BOP metrics, ADD(-S) on
+    the heavily occluded targets, detector recall and the median time per frame."""
+    cols = [c for c, _ in SIDE_BY_SIDE]
+    lines = [
+        "| pipeline (pose model) | "
+        + " | ".join(cols)
+        + " | ADD(-S), visib < 0.5 | detector recall | ms / frame |",
+        "|---" + "|---:" * (len(cols) + 3) + "|",
+    ]
+    for name, p in summary["pipelines"].items():
+        s = p["scores"]
+        mean = s["mean_over_objects"]
+        occ = s.get("by_visibility", {}).get("visib<0.5", {})
+        lines.append(
+            f"| {name} ({p['pose_model']}) | "
+            + " | ".join(_pct(mean.get(k)) for _, k in SIDE_BY_SIDE)
+            + f" | {_pct(occ.get('ADD(-S)_0.1d'))} | {_pct(s['detector']['recall'])} | "
+            f"{s['speed']['median_latency_ms']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Evaluate the bundled pipelines (as sextant eval)")
     ap.add_argument("--data", default="training/data/lmo_syn")
@@ -216,6 +251,8 @@ def main(argv: list[str] | None = None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1) + "\n")
     print(markdown(summary))
+    print()
+    print(side_by_side(summary))
 
 
 if __name__ == "__main__":

@@ -20,6 +20,8 @@
 #   kp2d r5       the same, lr 5e-4, 125 min (resumed from r4)
 #   pvnet r1      the same data, lr 1e-3, 100 min: PVNet vector fields on lmo-kp2d's trunk,
 #                 initialised from the kp2d weights of r4 (side by side with kp2d r5)
+#   nocs r1       the same data, lr 1e-3, 110 min: NOCS maps on lmo-kp2d's trunk, initialised
+#                 from the kp2d weights (the three share the two cores)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -76,7 +78,7 @@ round() {  # model round minutes lr splits... ; the trainer resumes from the las
   else
     cmd=(-m training.train_pose --kind "$model" --batch 32)
   fi
-  # pvnet loads the kp2d weights as it starts, minutes before kp2d r5 first overwrites them
+  # pvnet and nocs load the kp2d weights as they start, before kp2d r5 first overwrites them
   "$PY" "${cmd[@]}" --data "$DATA" "${splits[@]}" --threads 1 --resume --epochs 1000 \
     --lr "$lr" --max-minutes "$minutes" --anneal-minutes "$((minutes - 1))" \
     > "$LOGS/${r}_$model.log" 2>&1
@@ -88,6 +90,7 @@ round kp2d r4 95 1e-3 train_dense train_photo &
 wait
 round kp2d r5 125 5e-4 train_dense train_photo &
 round pvnet r1 100 1e-3 train_dense train_photo &
+round nocs r1 110 1e-3 train_dense train_photo &
 wait
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
@@ -103,7 +106,8 @@ if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
     --anneal-minutes 61
 fi
 
-"$PY" -m training.export --store model_store --only lmo-detector --only lmo-kp2d --only lmo-pvnet
+"$PY" -m training.export --store model_store --only lmo-detector --only lmo-kp2d --only lmo-pvnet \
+  --only lmo-nocs
 "$PY" -m training.build_store --store model_store
 # evaluation: `sextant eval --pipeline` for lmo-rgb and lmo-rgbd (the service's pipeline and
 # scoring, in process), plus the detector recall, on both test splits

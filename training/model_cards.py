@@ -9,7 +9,7 @@ import argparse
 import json
 from pathlib import Path
 
-from training.evaluate import markdown
+from training.evaluate import markdown, side_by_side
 from training.paths import CKPT_DIR
 
 ARCH = {
@@ -242,6 +242,10 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
             blurb,
             "",
             markdown(ev),
+            "",
+            "Means over the objects, every pipeline evaluated:",
+            "",
+            side_by_side(ev),
             "",
             f"Command: `{ev.get('command', 'python -m training.evaluate')}` "
             f"({ev.get('wall_s', 0) / 60:.0f} min).",

@@ -12,7 +12,7 @@ import pytest
 from service.eval.bop_io import Target
 from service.eval.cli import add_eval_parser
 from service.testing.stores import BOX_MM, DIAMETER_MM, OBJECT_ID, box_surface_points, build_store
-from training.evaluate import evaluate, first_frames, markdown
+from training.evaluate import evaluate, first_frames, markdown, side_by_side
 
 PIPELINES = ("test-keypoints2d", "test-keypoints3d")
 
@@ -87,6 +87,12 @@ def test_scores_are_sextant_evals_and_the_poses_are_found(
         in md
     )
     assert "| test-keypoints3d (pose-keypoints3d): ADD(-S) < 0.1 d | 100.0 | 100.0 |" in md
+    rows = side_by_side(summary).splitlines()[2:]
+    assert [r.split(" | ")[0] for r in rows] == [
+        "| test-keypoints2d (pose-keypoints2d)",
+        "| test-keypoints3d (pose-keypoints3d)",
+    ]
+    assert all(r.split(" | ")[1] == "100.0" for r in rows)  # ADD(-S) < 0.1 d
 
     # `sextant eval --pipeline` on the same data reports the same scores
     parser = argparse.ArgumentParser(prog="sextant")

@@ -148,3 +148,18 @@ def test_vector_field_targets_vote_back_to_the_keypoints_in_the_service() -> Non
     outputs = {"mask": np.ones((m, m), np.float32), "vectors": target.reshape(-1, m, m)}
     sol = solve_vectorfield(outputs, ctx)
     assert np.allclose(sol.t_cam_from_obj_mm, T_TRUE_MM, atol=1.0)
+
+
+def test_nocs_model_exports_coordinates_and_mask_on_a_stride_4_map(tmp_path) -> None:
+    from training.nets import MobileNOCS
+
+    torch.manual_seed(0)
+    nocs_net = MobileNOCS(size=64, width=16, pretrained=False).eval()
+    crops = np.random.default_rng(4).normal(size=(3, 3, 64, 64)).astype(np.float32)
+    _export(nocs_net, {"image": crops[:2]}, ["nocs", "mask"], tmp_path / "nocs.onnx")
+    nocs, mask = ort.InferenceSession(str(tmp_path / "nocs.onnx")).run(None, {"image": crops})
+    assert nocs.shape == (3, 8, 3, 16, 16) and mask.shape == (3, 8, 16, 16)
+    assert np.all((nocs >= 0) & (nocs <= 1)) and np.all((mask >= 0) & (mask <= 1))
+    with torch.no_grad():
+        ref, _ = nocs_net(torch.from_numpy(crops))
+    assert np.abs(nocs - ref.numpy()).max() < 1e-4
