@@ -21,12 +21,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from service.eval.bop_io import Target, open_dataset, targets_from_gt
 from service.eval.detections import Detection, detector_recall
 from service.eval.errors import compute_errors
 from service.eval.report import write_report
 from service.eval.runner import Estimate, RunTimings, pose_to_estimate, run_eval, speed_summary
 from service.eval.scoring import score_errors
+from service.eval.sizes import SizedPose, size_scores
 from service.inprocess import InProcessPipeline
 from training.bop_write import copy_models
 from training.lmo import OBJ_NAMES, add_lmo_dir_arg
@@ -37,16 +40,35 @@ __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator", "side_by_
 PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet", "lmo-nocs")
 
 
-def recording_estimator(runner: InProcessPipeline, detections: list[list[Detection]]) -> Any:
+def recording_estimator(
+    runner: InProcessPipeline,
+    detections: list[list[Detection]],
+    sizes: list[list[SizedPose]] | None = None,
+) -> Any:
     """``sextant eval``'s in-process estimator that also appends each call's detections (the
-    boxes behind the returned poses) to ``detections``, one list per call, failed calls too."""
+    boxes behind the returned poses) to ``detections``, one list per call, failed calls too,
+    and, with ``sizes``, the poses that carry an estimated size."""
 
     def estimate(rgb: bytes, depth: bytes | None, camera: dict[str, float]) -> list[Estimate]:
         found: list[Detection] = []
         detections.append(found)
+        sized: list[SizedPose] = []
+        if sizes is not None:
+            sizes.append(sized)
         result, decode_ms = runner.estimate_bytes(rgb, depth, camera)
         timings = {**result.timings_ms, "decode": decode_ms}
         found.extend(Detection(p.object_id, p.detection_score, p.bbox_xyxy) for p in result.poses)
+        sized.extend(
+            SizedPose(
+                p.object_id,
+                p.confidence,
+                p.R_cam_from_obj,
+                p.t_cam_from_obj_m * 1000.0,
+                np.asarray(p.size_m) * 1000.0,
+            )
+            for p in result.poses
+            if p.size_m is not None
+        )
         return [
             pose_to_estimate(
                 p.object_id, p.confidence, p.R_cam_from_obj, p.t_cam_from_obj_m, timings
@@ -96,13 +118,14 @@ def evaluate(
         runner = InProcessPipeline(store, name, **settings)
         out = Path(reports_dir) / name if reports_dir is not None else None
         calls: list[list[Detection]] = []
+        sizes: list[list[SizedPose]] = []
         timings = RunTimings()
         try:
             rows = run_eval(
                 data,
                 split=split,
                 targets=targets,
-                estimator=recording_estimator(runner, calls),
+                estimator=recording_estimator(runner, calls, sizes),
                 out_dir=out,
                 timings=timings,
             )
@@ -115,6 +138,9 @@ def evaluate(
         scores["speed"] = speed_summary(timings.per_image_s, timings.stages_ms)
         scores["speed"]["failed_images"] = len(timings.failures)
         scores["detector"] = detector_recall(targets, gts, dict(zip(images, calls, strict=True)))
+        scores["sizes"] = size_scores(
+            targets, gts, dict(zip(images, sizes, strict=True)), ds.models_info
+        )
         if out is not None:
             write_report(out, scores, title=f"{name} on {split}", names=OBJ_NAMES)
         scores.pop("curves", None)
@@ -199,18 +225,21 @@ def side_by_side(summary: dict[str, Any]) -> str:
     lines = [
         "| pipeline (pose model) | "
         + " | ".join(cols)
-        + " | ADD(-S), visib < 0.5 | detector recall | ms / frame |",
-        "|---" + "|---:" * (len(cols) + 3) + "|",
+        + " | ADD(-S), visib < 0.5 | detector recall | ms / frame | 3D IoU 50 | 3D IoU 75 "
+        "| scale error |",
+        "|---" + "|---:" * (len(cols) + 6) + "|",
     ]
     for name, p in summary["pipelines"].items():
         s = p["scores"]
         mean = s["mean_over_objects"]
         occ = s.get("by_visibility", {}).get("visib<0.5", {})
+        size = s.get("sizes") or {}
         lines.append(
             f"| {name} ({p['pose_model']}) | "
             + " | ".join(_pct(mean.get(k)) for _, k in SIDE_BY_SIDE)
             + f" | {_pct(occ.get('ADD(-S)_0.1d'))} | {_pct(s['detector']['recall'])} | "
-            f"{s['speed']['median_latency_ms']:.0f} |"
+            f"{s['speed']['median_latency_ms']:.0f} | {_pct(size.get('iou50'))} | "
+            f"{_pct(size.get('iou75'))} | {_pct(size.get('median_scale_error'))} |"
         )
     return "\n".join(lines)
 
