@@ -109,21 +109,37 @@ def test_pretrained_backbone_models_export_with_dynamic_batch(tmp_path) -> None:
     assert np.abs(kp - ref_kp.numpy()).max() < 1e-4
 
 
-def test_vector_field_model_exports_unit_vectors_on_a_stride_4_map(tmp_path) -> None:
-    from training.nets import MobileVectorField
+@pytest.mark.parametrize("arch", ["vectorfield", "nocs"])
+def test_dense_map_models_export_on_a_stride_4_map(tmp_path, arch: str) -> None:
+    """The vector-field (unit vectors, mask) and NOCS (coordinates in 0..1, mask) models."""
+    from training.nets import MobileNOCS, MobileVectorField
 
     torch.manual_seed(0)
-    vf = MobileVectorField(size=64, width=16, pretrained=False).eval()
+    net = (MobileVectorField if arch == "vectorfield" else MobileNOCS)(
+        size=64, width=16, pretrained=False
+    ).eval()
+    names = ["mask", "vectors"] if arch == "vectorfield" else ["nocs", "mask"]
     crops = np.random.default_rng(3).normal(size=(3, 3, 64, 64)).astype(np.float32)
-    _export(vf, {"image": crops[:2]}, ["mask", "vectors"], tmp_path / "vf.onnx")
-    mask, vec = ort.InferenceSession(str(tmp_path / "vf.onnx")).run(None, {"image": crops})
-    assert mask.shape == (3, 8, 16, 16) and vec.shape == (3, 8, 18, 16, 16)
-    assert np.all((mask >= 0) & (mask <= 1))
-    norms = np.hypot(vec[:, :, 0::2], vec[:, :, 1::2])
-    assert np.allclose(norms, 1.0, atol=1e-4)
+    _export(net, {"image": crops[:2]}, names, tmp_path / "m.onnx")
+    out = dict(
+        zip(
+            names,
+            ort.InferenceSession(str(tmp_path / "m.onnx")).run(None, {"image": crops}),
+            strict=True,
+        )
+    )
+    assert out["mask"].shape == (3, 8, 16, 16) and np.all((out["mask"] >= 0) & (out["mask"] <= 1))
+    if arch == "vectorfield":
+        vec = out["vectors"]
+        assert vec.shape == (3, 8, 18, 16, 16)
+        assert np.allclose(np.hypot(vec[:, :, 0::2], vec[:, :, 1::2]), 1.0, atol=1e-4)
+    else:
+        assert out["nocs"].shape == (3, 8, 3, 16, 16)
+        assert np.all((out["nocs"] >= 0) & (out["nocs"] <= 1))
     with torch.no_grad():
-        ref_mask, ref_vec = vf(torch.from_numpy(crops))
-    assert np.abs(vec - ref_vec.numpy()).max() < 1e-4
+        ref = dict(zip(names, net(torch.from_numpy(crops)), strict=True))
+    for name in names:
+        assert np.abs(out[name] - ref[name].numpy()).max() < 1e-4
 
 
 def test_vector_field_targets_vote_back_to_the_keypoints_in_the_service() -> None:
@@ -148,18 +164,3 @@ def test_vector_field_targets_vote_back_to_the_keypoints_in_the_service() -> Non
     outputs = {"mask": np.ones((m, m), np.float32), "vectors": target.reshape(-1, m, m)}
     sol = solve_vectorfield(outputs, ctx)
     assert np.allclose(sol.t_cam_from_obj_mm, T_TRUE_MM, atol=1.0)
-
-
-def test_nocs_model_exports_coordinates_and_mask_on_a_stride_4_map(tmp_path) -> None:
-    from training.nets import MobileNOCS
-
-    torch.manual_seed(0)
-    nocs_net = MobileNOCS(size=64, width=16, pretrained=False).eval()
-    crops = np.random.default_rng(4).normal(size=(3, 3, 64, 64)).astype(np.float32)
-    _export(nocs_net, {"image": crops[:2]}, ["nocs", "mask"], tmp_path / "nocs.onnx")
-    nocs, mask = ort.InferenceSession(str(tmp_path / "nocs.onnx")).run(None, {"image": crops})
-    assert nocs.shape == (3, 8, 3, 16, 16) and mask.shape == (3, 8, 16, 16)
-    assert np.all((nocs >= 0) & (nocs <= 1)) and np.all((mask >= 0) & (mask <= 1))
-    with torch.no_grad():
-        ref, _ = nocs_net(torch.from_numpy(crops))
-    assert np.abs(nocs - ref.numpy()).max() < 1e-4
