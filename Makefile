@@ -9,7 +9,7 @@ PORT ?= 8080
 STORE ?= model_store
 LINT_DIRS := service training benchmarks tests
 
-.PHONY: run test test-fast lint format bench bench-gpu bench-geometry models soak import-objectron clean
+.PHONY: run test test-fast lint format bench bench-gpu bench-geometry profile models soak import-objectron clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -53,6 +53,12 @@ bench-geometry: $(VENV)/.installed-test
 # LitServe baselines, scaling; writes docs/performance.md (about 5 minutes)
 bench: $(VENV)/.installed-bench
 	$(BIN)/python benchmarks/perf_report.py --store $(STORE) $(BENCH_ARGS)
+
+# where a frame's time goes: py-spy profiles at c=1 (in process) and at saturation (HTTP, c=16),
+# printed as markdown (3-4 minutes; PROFILE_ARGS="--seconds 30 --out-json profile.json");
+# docs/performance-profile.md holds one run and its analysis
+profile: $(VENV)/.installed-bench
+	$(BIN)/python benchmarks/profile_frame.py --store $(STORE) $(PROFILE_ARGS)
 
 # the GPU section alone (a minute or two; GPU_BENCH_ARGS="--quick"): the store's models and the
 # in-process pipeline on onnxruntime's CUDA provider, printed as markdown; one "skipped" line
