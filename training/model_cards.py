@@ -110,7 +110,9 @@ ROUNDS = {
     "lmo-kp2d": (
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "
         "train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 --max-minutes 95 "
-        "--anneal-minutes 94 --threads 1 --resume`"
+        "--anneal-minutes 94 --threads 1 --resume`; round 5 the same with `--lr 5e-4 "
+        "--max-minutes 125 --anneal-minutes 124` (it shared the two cores with pvnet r1 and "
+        "nocs r1)"
     ),
     "lmo-pvnet": (
         "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
@@ -121,7 +123,7 @@ ROUNDS = {
     "lmo-nocs": (
         "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
-        "--max-minutes MIN --anneal-minutes MIN-1 --threads 1 --resume` (starts from "
+        "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`)"
     ),
 }
@@ -212,6 +214,14 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
         f"- Epochs: {rec['epochs']}; wall time {rec['wall_s'] / 60:.0f} min on 1-2 shared CPU "
         "cores (torch 2.13 CPU), AdamW, cosine learning rate.",
+        *(
+            [
+                f"- Initialised from `{rec['init_from']}`'s trained weights (the trunk: "
+                f"backbone and neck) at its epoch {rec.get('init_epoch', '?')}."
+            ]
+            if rec.get("init_from")
+            else []
+        ),
         "- Final epoch losses: "
         + ", ".join(f"{k} {v:.4f}" for k, v in rec.get("final_losses", {}).items()),
         "- Reproduce: `bash training/make_models.sh` (all models; it generates the splits), or "

@@ -25,12 +25,14 @@ EXAMPLES = ROOT / "examples"
 # papers' 10% criterion)
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
-# each pipeline must get right; as shipped (pretrained detector and kp2d, round 4/5) they get 2/20
-# (lmo-rgb) and 9/20 (lmo-rgbd), and the bars leave one instance of slack for other CPUs'
-# floating point. Four frames are a small sample: the 150-frame test splits in the model cards
-# are the accuracy figures (there lmo-rgb went from 11.6% to 15.1% ADD(-S) and lmo-rgbd from
-# 40.3% to 45.4% with these models).
-MIN_FOUND = {"lmo-rgb": 0.05, "lmo-rgbd": 0.40}
+# each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
+# diameter (no pose: infinite). As shipped they get 3/20, median 0.49 d (lmo-rgb: pretrained
+# detector and kp2d, round 5), 9/20, 0.11 d (lmo-rgbd), 1/20, 1.25 d (lmo-pvnet, round 1) and
+# 14/20, 0.05 d (lmo-nocs, round 1); the bars leave one instance of slack (none where that
+# would leave no bar) and ~25% on the median for other CPUs' floating point. Four frames are a
+# small sample: the 150-frame test splits in the model cards are the accuracy figures.
+MIN_FOUND = {"lmo-rgb": 0.10, "lmo-rgbd": 0.40, "lmo-pvnet": 0.05, "lmo-nocs": 0.65}
+MAX_MEDIAN = {"lmo-rgb": 0.6, "lmo-rgbd": 0.15, "lmo-pvnet": 1.6, "lmo-nocs": 0.07}
 
 
 def frames() -> list[tuple[str, dict]]:
@@ -38,12 +40,13 @@ def frames() -> list[tuple[str, dict]]:
     return list(gt["frames"].items())
 
 
-def test_the_bundled_store_loads_with_both_pipelines() -> None:
+def test_the_bundled_store_loads_with_every_lmo_pipeline() -> None:
     store = load_store(STORE, onnx_session_factory(1, 1))
     assert store.default_pipeline == "lmo-rgb"
-    assert {"lmo-rgb", "lmo-rgbd"} <= set(store.pipelines)
-    assert store.models["lmo-kp2d"].manifest.kind == "keypoints2d"
-    assert store.models["lmo-kp3d"].manifest.kind == "keypoints3d"
+    assert set(MIN_FOUND) <= set(store.pipelines)
+    kinds = {"lmo-kp2d": "keypoints2d", "lmo-kp3d": "keypoints3d", "lmo-pvnet": "vectorfield"}
+    for name, kind in {**kinds, "lmo-nocs": "nocs"}.items():
+        assert store.models[name].manifest.kind == kind
     objects = store.object_sets["lmo"].objects
     assert sorted(objects) == [1, 5, 6, 8, 9, 10, 11, 12]
     for path in STORE.glob("models/*/*/model.onnx"):
@@ -51,16 +54,16 @@ def test_the_bundled_store_loads_with_both_pipelines() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("pipeline", ["lmo-rgb", "lmo-rgbd"])
+@pytest.mark.parametrize("pipeline", sorted(MIN_FOUND))
 def test_pipelines_find_the_objects_of_the_example_frames(pipeline: str) -> None:
-    # no warm-up: it calls all nine models of the store at every batch size, which only
+    # no warm-up: it calls all eleven models of the store at every batch size, which only
     # latency needs
     runner = InProcessPipeline(
         STORE, pipeline, onnx={"intra_op_threads": 1}, batching={"warmup": False}
     )
     objects = runner.pipeline.objects.objects
     camera = json.loads((EXAMPLES / "camera.json").read_text())
-    found = total = 0
+    rel: list[float] = []  # per instance: the best pose's ADD(-S) / diameter (inf: none)
     try:
         for name, frame in frames():
             rgb = (EXAMPLES / name).read_bytes()
@@ -69,7 +72,6 @@ def test_pipelines_find_the_objects_of_the_example_frames(pipeline: str) -> None
             for gt in frame["objects"]:
                 if gt["visib_fract"] < 0.3:
                     continue
-                total += 1
                 obj = objects[gt["obj_id"]]
                 R_gt = np.asarray(gt["R"], float).reshape(3, 3)
                 t_gt = np.asarray(gt["t_mm"], float)
@@ -85,9 +87,12 @@ def test_pipelines_find_the_objects_of_the_example_frames(pipeline: str) -> None
                     for p in result.poses
                     if p.object_id == gt["obj_id"]
                 ]
-                if errs and min(errs) < FOUND_AT * obj.diameter_mm:
-                    found += 1
+                rel.append(min(errs) / obj.diameter_mm if errs else np.inf)
     finally:
         runner.close()
+    total, found = len(rel), int(np.sum(np.array(rel) < FOUND_AT))
+    median = float(np.median(rel))
     assert total >= 10
+    print(f"{pipeline}: found {found} of {total}, median ADD(-S) {median:.3f} d")
     assert found / total >= MIN_FOUND[pipeline], f"{pipeline}: found {found} of {total}"
+    assert median <= MAX_MEDIAN[pipeline], f"{pipeline}: median ADD(-S) {median:.3f} d"
