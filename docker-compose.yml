@@ -43,7 +43,7 @@ services:
         limits:
           # onnxruntime sizes its thread pool from this quota.
           cpus: "2"
-          memory: 4G  # the bundled store: ~2.5 GB resident after the warm-up
+          memory: 4G  # the bundled store (11 models): ~2.7 GB resident after the warm-up
         reservations:
           cpus: "1"
           memory: 1G

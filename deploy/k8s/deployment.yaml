@@ -70,7 +70,7 @@ spec:
               memory: 1Gi
             limits:
               cpu: "2"
-              memory: 4Gi  # the bundled store: ~2.5 GB resident after the warm-up
+              memory: 4Gi  # the bundled store (11 models): ~2.7 GB resident after the warm-up
           startupProbe:
             httpGet:
               path: /healthz
