@@ -35,12 +35,13 @@ SOLVER = {
     "min_mask_pixels": 20,
 }
 N_SURFACE_POINTS = 2000
-# pipelines named after their pose model, written when it has been exported
+# pipelines named after their pose model, written when it has been exported (lmo-kp3d's once
+# lmo-rgbd has moved to lmo-nocs)
 TRAINED_LATER = {
     "lmo-pvnet": "LM-O objects from RGB, PVNet-style: detector + mask and unit vectors to the "
     "box keypoints, RANSAC voting + uncertainty-aware PnP",
-    "lmo-nocs": "LM-O objects from RGB-D, NOCS-style: detector + normalised object coordinates "
-    "per cell, Umeyama with scale onto the depth points (pose and size)",
+    "lmo-kp3d": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
+    "+ Kabsch (lmo-rgbd's model before lmo-nocs)",
 }
 POSE_KINDS = {
     "lmo-kp2d": "keypoints2d",
@@ -88,8 +89,12 @@ def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
 
 
 def write_pipelines(store: Path) -> None:
+    """lmo-rgb (the default) and lmo-rgbd (RGB-D: lmo-nocs once exported, the better of the two
+    RGB-D models on the test splits, else lmo-kp3d), then a pipeline named after each other
+    exported pose model."""
     root = store / "pipelines"
     root.mkdir(parents=True, exist_ok=True)
+    nocs = (store / "models" / "lmo-nocs").is_dir()
     pipes = [
         {
             "name": "lmo-rgb",
@@ -105,16 +110,19 @@ def write_pipelines(store: Path) -> None:
             "name": "lmo-rgbd",
             "version": "1",
             "default": False,
-            "description": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth "
-            "points + Kabsch",
+            "description": "LM-O objects from RGB-D: detector + normalised object coordinates "
+            "per cell (NOCS), Umeyama with scale onto the depth points (pose and size)"
+            if nocs
+            else "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
+            "+ Kabsch",
             "detector": "lmo-detector",
-            "pose_model": "lmo-kp3d",
+            "pose_model": "lmo-nocs" if nocs else "lmo-kp3d",
             "object_set": "lmo",
             "solver": SOLVER,
         },
     ]
     for name, description in TRAINED_LATER.items():  # once their models are exported
-        if (store / "models" / name).is_dir():
+        if (store / "models" / name).is_dir() and (name != "lmo-kp3d" or nocs):
             pipes.append(
                 {
                     "name": name,

@@ -3,7 +3,8 @@
     python -m training.evaluate --data training/data/lmo_syn --split test [--frames 500]
 
 ``sextant eval --pipeline`` for training: each pipeline (lmo-rgb: detector + lmo-kp2d + PnP;
-lmo-rgbd: detector + lmo-kp3d + Kabsch) runs in this process
+lmo-pvnet: + vector fields, voting, PnP; lmo-rgbd: + lmo-nocs, Umeyama on the depth; lmo-kp3d:
++ 3D keypoints, Kabsch) runs in this process
 (``service.inprocess.InProcessPipeline``) over the targets of the first ``--frames`` images, and
 ``service.eval`` scores its poses (ADD(-S) < 0.1 d, AUC, 2D projection, BOP 2019 AR) exactly as
 ``sextant eval`` does. On top, ``service.eval.detections`` gives the detector recall of the
@@ -37,7 +38,7 @@ from training.paths import CKPT_DIR
 
 __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator", "side_by_side"]
 
-PIPELINES = ("lmo-rgb", "lmo-rgbd", "lmo-pvnet", "lmo-nocs")
+PIPELINES = ("lmo-rgb", "lmo-pvnet", "lmo-rgbd", "lmo-kp3d")
 
 
 def recording_estimator(

@@ -109,7 +109,7 @@ fi
 "$PY" -m training.export --store model_store --only lmo-detector --only lmo-kp2d --only lmo-pvnet \
   --only lmo-nocs
 "$PY" -m training.build_store --store model_store
-# evaluation: `sextant eval --pipeline` for lmo-rgb and lmo-rgbd (the service's pipeline and
+# evaluation: `sextant eval --pipeline` for every LM-O pipeline of the store (the service's pipeline and
 # scoring, in process), plus the detector recall, on both test splits
 for split in test_dense test_shift; do
   "$PY" -m training.evaluate --data "$DATA" --split "$split" --frames 300 --store model_store \

@@ -150,11 +150,11 @@ SOURCES = [
 ]
 
 PIPE = {
-    "lmo-detector": "lmo-rgb and lmo-rgbd",
+    "lmo-detector": "lmo-rgb, lmo-pvnet, lmo-rgbd and lmo-kp3d",
     "lmo-kp2d": "lmo-rgb (default; PnP)",
-    "lmo-kp3d": "lmo-rgbd (Kabsch)",
+    "lmo-kp3d": "lmo-kp3d (Kabsch; lmo-rgbd's model before lmo-nocs)",
     "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
-    "lmo-nocs": "lmo-nocs (RGB-D; Umeyama with scale)",
+    "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale)",
 }
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}

@@ -27,12 +27,12 @@ FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
 # diameter (no pose: infinite). As shipped they get 3/20, median 0.49 d (lmo-rgb: pretrained
-# detector and kp2d, round 5), 9/20, 0.11 d (lmo-rgbd), 1/20, 1.25 d (lmo-pvnet, round 1) and
-# 14/20, 0.05 d (lmo-nocs, round 1); the bars leave one instance of slack (none where that
-# would leave no bar) and ~25% on the median for other CPUs' floating point. Four frames are a
-# small sample: the 150-frame test splits in the model cards are the accuracy figures.
-MIN_FOUND = {"lmo-rgb": 0.10, "lmo-rgbd": 0.40, "lmo-pvnet": 0.05, "lmo-nocs": 0.65}
-MAX_MEDIAN = {"lmo-rgb": 0.6, "lmo-rgbd": 0.15, "lmo-pvnet": 1.6, "lmo-nocs": 0.07}
+# detector and kp2d, round 5), 1/20, 1.25 d (lmo-pvnet, round 1), 14/20, 0.05 d (lmo-rgbd:
+# lmo-nocs, round 1) and 9/20, 0.11 d (lmo-kp3d); the bars leave one instance of slack (none
+# where that would leave no bar) and ~25% on the median for other CPUs' floating point. Four
+# frames are a small sample: the 150-frame test splits in the model cards are the figures.
+MIN_FOUND = {"lmo-rgb": 0.10, "lmo-pvnet": 0.05, "lmo-rgbd": 0.65, "lmo-kp3d": 0.40}
+MAX_MEDIAN = {"lmo-rgb": 0.6, "lmo-pvnet": 1.6, "lmo-rgbd": 0.07, "lmo-kp3d": 0.15}
 
 
 def frames() -> list[tuple[str, dict]]:

@@ -60,3 +60,20 @@ def test_exactly_one_default_pipeline(tmp_path: Path) -> None:
     assert sorted(p["name"] for p in pipes) == ["lmo-rgb", "lmo-rgbd"]
     assert [p["name"] for p in pipes if p["default"]] == ["lmo-rgb"]
     assert {p["pose_model"] for p in pipes} == {"lmo-kp2d", "lmo-kp3d"}
+
+
+def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
+    """With lmo-nocs in the store lmo-rgbd runs it, and lmo-kp3d keeps a pipeline of its own."""
+    for name in ("lmo-nocs", "lmo-pvnet", "lmo-kp3d"):
+        (tmp_path / "models" / name).mkdir(parents=True)
+    write_pipelines(tmp_path)
+    pipes = {
+        p["name"]: p["pose_model"]
+        for p in (json.loads(f.read_text()) for f in (tmp_path / "pipelines").glob("*.json"))
+    }
+    assert pipes == {
+        "lmo-rgb": "lmo-kp2d",
+        "lmo-rgbd": "lmo-nocs",
+        "lmo-pvnet": "lmo-pvnet",
+        "lmo-kp3d": "lmo-kp3d",
+    }
