@@ -17,7 +17,6 @@ import torch
 from torch.utils.data import Dataset
 
 from service.eval.bop_io import BopDataset
-from service.kinds.crop import CropWindow
 from service.pipeline.preprocess import crop_and_resize, crop_window
 from training.crops import box_points, normalise, xyxy_from_xywh
 from training.lmo import OBJ_IDS, all_keypoints_mm, models_info
@@ -212,16 +211,6 @@ def jitter_box(rng: np.random.Generator, box_xyxy: np.ndarray, amount: float) ->
     return np.array([cx - w2 / 2, cy - h2 / 2, cx + w2 / 2, cy + h2 / 2])
 
 
-def cell_pixels(win: CropWindow, m: int, s: int) -> tuple[np.ndarray, np.ndarray]:
-    """Image pixel coordinates (u, v), each [m, m], of the centres of an m x m map over the
-    window's s x s crop (cell j covers crop pixels stride*j .. stride*(j+1) - 1, as the
-    service's solvers place them)."""
-    stride = s / m
-    crop_px = (np.arange(m) + 0.5) * stride - 0.5
-    uu, vv = np.meshgrid(win.x0 + crop_px * win.side / s, win.y0 + crop_px * win.side / s)
-    return uu, vv
-
-
 def nocs_targets(
     depth_mm: np.ndarray,
     on_object: np.ndarray,
@@ -332,7 +321,8 @@ class PoseSet(Dataset):
             m = crop_and_resize(lab[..., None].repeat(3, 2), win, self.mask_size)[..., 0]
             out["mask"] = torch.from_numpy((m > 127).astype(np.float32))
             if self.nocs:
-                uu, vv = cell_pixels(win, self.mask_size, self.size)
+                j = np.arange(self.mask_size)
+                uu, vv = win.map_to_image_px(*np.meshgrid(j, j), self.mask_size, self.size)
                 depth = np.asarray(self.c.depth[f])
                 S = self.sym[row["cls"]]
                 box = self.nocs_box[row["cls"]]

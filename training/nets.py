@@ -5,10 +5,12 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
 
+from service.kinds.crop import CropWindow
 from training.backbone import (
     CHANNELS,
     TAP_4,
@@ -279,8 +281,11 @@ class MobileVectorField(MobileKeypoints2D):
         self.vec = nn.Conv2d(width, self.c * self.k * 2, 1)
         self.mask = nn.Conv2d(width, self.c, 1)
         m = size // 4
-        # cell centres, crop-normalised like the keypoint targets (crop pixel i sits at i / S)
-        centres = (torch.arange(m, dtype=torch.float32) + 0.5) / m - 0.5 / size
+        # cell centres, crop-normalised like the keypoint targets: the service's rule on a unit
+        # window
+        j = np.arange(m)
+        centres = torch.from_numpy(CropWindow(0.0, 0.0, 1.0).map_to_image_px(j, j, m, size)[0])
+        centres = centres.float()
         self.register_buffer("cell_x", centres.view(1, m).expand(m, m).clone())
         self.register_buffer("cell_y", centres.view(m, 1).expand(m, m).clone())
 

@@ -1,6 +1,7 @@
 """Train a bundled pose model: ``kp2d`` (RGB crop -> 2D box keypoints), ``pvnet`` (RGB crop ->
-mask + unit vectors to the box keypoints, PVNet) or ``kp3d`` (RGB crop + depth points -> 3D box
-keypoints by point voting).
+mask + unit vectors to the box keypoints, PVNet), ``nocs`` (RGB crop -> mask + normalised
+object coordinates, fitted to the depth by the service) or ``kp3d`` (RGB crop + depth points ->
+3D box keypoints by point voting).
 
     python -m training.train_pose --kind kp2d --data training/data/lmo_syn [--resume]
 """

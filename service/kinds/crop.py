@@ -27,6 +27,18 @@ class CropWindow:
         """(..., 2) image pixels -> crop-normalised coordinates."""
         return (np.asarray(uv_px, dtype=np.float64) - np.array([self.x0, self.y0])) / self.side
 
+    def map_to_image_px(
+        self, x: np.ndarray, y: np.ndarray, m: int, s: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Image pixels (u, v) of coordinates (x, y) on an m x m output map over the s x s crop:
+        map cell j covers crop pixels stride*j .. stride*(j+1) - 1 (stride = s / m), so its
+        centre is crop pixel (j + 0.5) * stride - 0.5, and crop pixel i sits at image
+        x0 + i * side / s (docs/model-contracts.md)."""
+        stride, scale = s / m, self.side / s
+        u = self.x0 + ((np.asarray(x, np.float64) + 0.5) * stride - 0.5) * scale
+        v = self.y0 + ((np.asarray(y, np.float64) + 0.5) * stride - 0.5) * scale
+        return u, v
+
 
 def crop_window(box_xyxy: np.ndarray | tuple[float, ...], padding: float) -> CropWindow:
     """Square window of side ``padding * max(w, h)`` centred on the box centre."""

@@ -80,19 +80,6 @@ def _map_size(outputs: dict[str, np.ndarray], name: str, crop_size: int) -> int:
     return m
 
 
-def _cell_centres_px(
-    window: CropWindow, x: np.ndarray, y: np.ndarray, m: int, s: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Image pixels (u, v) of map coordinates (x, y) of an m x m map over the s x s crop: cell
-    j covers crop pixels stride*j .. stride*(j+1) - 1, its centre is crop pixel
-    (j + 0.5) * stride - 0.5 (crop pixel i sits at image x0 + i * side / s)."""
-    stride = s / m
-    scale = window.side / s
-    u = window.x0 + ((np.asarray(x, np.float64) + 0.5) * stride - 0.5) * scale
-    v = window.y0 + ((np.asarray(y, np.float64) + 0.5) * stride - 0.5) * scale
-    return u, v
-
-
 def _clip01(x: float) -> float:
     return float(min(max(x, 0.0), 1.0))
 
@@ -209,7 +196,7 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         cosine_threshold=ctx.solver.voting_cosine,
         min_pixels=ctx.solver.min_mask_pixels,
     )
-    u, v = _cell_centres_px(ctx.window, vote.means_px[:, 0], vote.means_px[:, 1], m, s)
+    u, v = ctx.window.map_to_image_px(vote.means_px[:, 0], vote.means_px[:, 1], m, s)
     uv_px = np.stack([u, v], axis=1)
     cov_px2 = vote.covariances_px2 * (ctx.window.side / m) ** 2
     res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
@@ -276,7 +263,7 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
     nocs = _get(outputs, "nocs", (3, m, m))
     mask_p = _get(outputs, "mask", (m, m))
     rows, cols = np.nonzero(mask_p >= 0.5)
-    u, v = _cell_centres_px(ctx.window, cols, rows, m, s)
+    u, v = ctx.window.map_to_image_px(cols, rows, m, s)
     h, w = ctx.depth_mm.shape
     ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
     inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
