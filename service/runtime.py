@@ -84,6 +84,15 @@ def check_settings(settings: Settings, store: Store, batch_configs: dict[str, Ba
         raise SettingsError("settings that cannot work together: " + "; ".join(found))
 
 
+def warmup_sizes(max_batch_size: int) -> list[int]:
+    """The batch sizes a model is warmed up at: the powers of two below ``max_batch_size``, then
+    ``max_batch_size`` itself (1, 2, 4, 8, 16, 32 for 32). onnxruntime's first call at a shape
+    plans its memory; the sizes between reuse the arena that the next larger one grew, so
+    every size is not needed (a 32-batch model takes 6 calls instead of 32)."""
+    sizes = [1 << i for i in range(max(max_batch_size, 1).bit_length()) if 1 << i < max_batch_size]
+    return [*sizes, max(max_batch_size, 1)]
+
+
 class Runtime:
     def __init__(
         self,
@@ -99,6 +108,7 @@ class Runtime:
             settings.onnx.inter_op_threads,
             execution_provider=settings.onnx.execution_provider,
             device_id=settings.onnx.device_id,
+            allow_spinning=settings.onnx.allow_spinning,
         )
         self.store = store or load_store(
             settings.store, factory, default_pipeline=settings.default_pipeline
@@ -146,10 +156,10 @@ class Runtime:
         return p
 
     def warm_up(self) -> None:
-        """One call per model at each batch size 1..max_batch_size."""
+        """One call per model at each of :func:`warmup_sizes` of its max_batch_size."""
         for name, batcher in self._batchers.items():
             job = batcher.warmup_job()
-            for size in range(1, self.batch_configs[name].max_batch_size + 1):
+            for size in warmup_sizes(self.batch_configs[name].max_batch_size):
                 results = self.workers[name].run_now([job] * size)
                 errors = [r for r in results if isinstance(r, Exception)]
                 if errors:

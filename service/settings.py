@@ -18,10 +18,13 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.cpus import available_cpus
 
-
 class OnnxSettings(BaseModel):
     intra_op_threads: int = Field(default_factory=available_cpus, ge=1)
     inter_op_threads: int = Field(default=1, ge=1)
+    # whether onnxruntime's intra-op threads busy-wait for work between operators (its
+    # "session.intra_op.allow_spinning"); a spinning pool keeps a core while another model's
+    # session or the HTTP code needs it (docs/performance.md)
+    allow_spinning: bool = True
     # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
     # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu
     execution_provider: Literal["cpu", "cuda", "tensorrt"] = "cpu"

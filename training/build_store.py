@@ -42,12 +42,15 @@ TRAINED_LATER = {
     "box keypoints, RANSAC voting + uncertainty-aware PnP",
     "lmo-kp3d": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
     "+ Kabsch (lmo-rgbd's model before lmo-nocs)",
+    "lmo-dense": "LM-O objects from RGB-D, DenseFusion-style: detector + a pose per depth point "
+    "from colour and geometry features, the most confident kept (refine=icp to refine it)",
 }
 POSE_KINDS = {
     "lmo-kp2d": "keypoints2d",
     "lmo-kp3d": "keypoints3d",
     "lmo-pvnet": "vectorfield",
     "lmo-nocs": "nocs",
+    "lmo-dense": "densepose",
 }
 
 

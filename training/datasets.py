@@ -245,7 +245,9 @@ class PoseSet(Dataset):
     visible mask of the crop [mask_size, mask_size] (float 0/1); with num_points also kp3d [K,3]
     metres minus the point centroid (and kp3d_sym), points [N,3], point_on_obj [N] (float 0/1);
     with ``nocs`` (and mask_size) also nocs [3,m,m] (and nocs_sym) and nocs_valid [m,m], the
-    normalised object coordinates of each mask cell's depth point (:func:`nocs_targets`).
+    normalised object coordinates of each mask cell's depth point (:func:`nocs_targets`); with
+    ``points_uv`` (and num_points) also points_uv [N,2], each point's pixel in the crop (the
+    service's ``points_uv`` input), and kp_obj [K,3] the keypoints in the object frame, metres.
     Keypoints come from the LM-O models_info of ``lmo_dir`` (see ``training.lmo``).
     """
 
@@ -262,9 +264,10 @@ class PoseSet(Dataset):
         mask_size: int = 0,
         lmo_dir: str | Path | None = None,
         nocs: bool = False,
+        points_uv: bool = False,
     ) -> None:
         self.c, self.size, self.pad, self.n = cache, size, padding, num_points
-        self.mask_size, self.nocs = mask_size, nocs
+        self.mask_size, self.nocs, self.points_uv = mask_size, nocs, points_uv
         self.augment, self.seed, self.jitter = augment, seed, jitter
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
@@ -341,6 +344,14 @@ class PoseSet(Dataset):
                 on = (np.asarray(self.c.inst[f])[v, u] == row["k"] + 1).astype(np.float32)
             out["points"] = torch.from_numpy(pts)
             out["point_on_obj"] = torch.from_numpy(on)
+            if self.points_uv:
+                uv = np.zeros((self.n, 2), np.float32)
+                if len(v):
+                    uv = (np.stack([u, v], 1) - [win.x0, win.y0]) * (self.size / win.side)
+                out["points_uv"] = torch.from_numpy(uv.astype(np.float32))
+                out["kp_obj"] = torch.from_numpy(
+                    (self.kp_mm[row["cls"]] / 1000.0).astype(np.float32)
+                )
             for suffix, kp_cam_mm in kp_cam.items():
                 out["kp3d" + suffix] = torch.from_numpy((kp_cam_mm / 1000.0 - c).astype(np.float32))
         return out

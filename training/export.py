@@ -60,16 +60,25 @@ def example_inputs(name: str, extra: dict, batch: int, seed: int = 0) -> dict[st
     if extra["num_points"]:
         pts = rng.normal(0, 0.04, size=(batch, extra["num_points"], 3)).astype(np.float32)
         out["points"] = pts - pts.mean(1, keepdims=True)
+        if extra.get("points_uv"):
+            uv = rng.uniform(-4, s + 4, size=(batch, extra["num_points"], 2))
+            out["points_uv"] = uv.astype(np.float32)
     return out
 
 
 # training.train_pose config for a checkpoint's recorded architecture
-_POSE_KINDS = {"mobilenetv2": "kp2d", "mobilenetv2_vf": "pvnet", "mobilenetv2_nocs": "nocs"}
+_POSE_KINDS = {
+    "mobilenetv2": "kp2d",
+    "mobilenetv2_vf": "pvnet",
+    "mobilenetv2_nocs": "nocs",
+    "mobilenetv2_dense": "dense",
+}
 # the ONNX output names of each model (docs/model-contracts.md)
 OUTPUT_NAMES = {
     "lmo-detector": ["output0"],
     "lmo-pvnet": ["mask", "vectors"],
     "lmo-nocs": ["nocs", "mask"],
+    "lmo-dense": ["rotation", "translation", "confidence"],
 }
 
 
@@ -175,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
-    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d", "lmo-pvnet", "lmo-nocs"]
+    names = a.only or ["lmo-detector", "lmo-kp2d", "lmo-kp3d", "lmo-pvnet", "lmo-nocs", "lmo-dense"]
     for n in names:
         info = export_one(n, Path(a.store), a.threads)
         print(

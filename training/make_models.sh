@@ -22,6 +22,12 @@
 #                 initialised from the kp2d weights of r4 (side by side with kp2d r5)
 #   nocs r1       the same data, lr 1e-3, 110 min: NOCS maps on lmo-kp2d's trunk, initialised
 #                 from the kp2d weights (the three share the two cores)
+#   kp2d r6       the same, lr 4e-4, 140 min (resumed from r5)
+#   detector r6   train_dense + train_photo, lr 3e-4, 40 min (resumed from r5; side by side
+#                 with kp2d r6)
+#   dense r1      the same data, lr 1e-3, 110 min: DenseFusion-style per-point poses on
+#                 lmo-nocs's trunk, initialised from the nocs weights of r1 (side by side with
+#                 kp2d r6)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -92,6 +98,10 @@ round kp2d r5 125 5e-4 train_dense train_photo &
 round pvnet r1 100 1e-3 train_dense train_photo &
 round nocs r1 110 1e-3 train_dense train_photo &
 wait
+round kp2d r6 140 4e-4 train_dense train_photo &
+round detector r6 40 3e-4 train_dense train_photo &
+round dense r1 110 1e-3 train_dense train_photo &
+wait
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn
@@ -107,7 +117,7 @@ if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
 fi
 
 "$PY" -m training.export --store model_store --only lmo-detector --only lmo-kp2d --only lmo-pvnet \
-  --only lmo-nocs
+  --only lmo-nocs --only lmo-dense
 "$PY" -m training.build_store --store model_store
 # evaluation: `sextant eval --pipeline` for every LM-O pipeline of the store (the service's pipeline and
 # scoring, in process), plus the detector recall, on both test splits

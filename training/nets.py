@@ -1,5 +1,6 @@
-"""The three bundled networks (torch): a small anchor-free detector, a 2D keypoint regressor and
-an RGB-D keypoint voter. Each ``forward`` already produces the exported contract tensors."""
+"""The bundled networks (torch): the detectors, the 2D keypoint regressors and their vector-field,
+NOCS and dense-pose variants on the same trunk, and an RGB-D keypoint voter. Each ``forward``
+already produces the exported contract tensors."""
 
 from __future__ import annotations
 
@@ -325,6 +326,90 @@ class MobileNOCS(MobileKeypoints2D):
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:  # type: ignore[override]
         nocs, logits = self.forward_raw(image)
         return torch.sigmoid(nocs), torch.sigmoid(logits)
+
+
+def quat_xyzw_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices [..., 3, 3] of quaternions ``q`` [..., 4] ``(x, y, z, w)`` (normalised
+    here)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+    x, y, z, w = q.unbind(-1)
+    rows = [
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - z * w),
+        2 * (x * z + y * w),
+        2 * (x * y + z * w),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - x * w),
+        2 * (x * z - y * w),
+        2 * (y * z + x * w),
+        1 - 2 * (x * x + y * y),
+    ]
+    return torch.stack(rows, -1).view(*q.shape[:-1], 3, 3)
+
+
+class MobileDensePose(MobileKeypoints2D):
+    """DenseFusion-style ``densepose`` model on :class:`MobileKeypoints2D`'s trunk (started from
+    a trained ``lmo-nocs``): each depth point's colour feature, sampled from the stride-4 map at
+    the point's crop pixel (pixel-wise fusion), joins a PointNet feature of the point and a
+    global feature pooled over all points; per point and class the head predicts a rotation,
+    the translation from the point to the object's origin, and a confidence.
+
+    forward(image [B,3,S,S], points [B,N,3] m minus their centroid, points_uv [B,N,2] each
+    point's input pixel (u, v), pixel i's centre at i) -> (rotation [B,C,N,4] unit quaternion
+    xyzw, translation [B,C,N,3] m from the point, confidence [B,C,N] 0..1: the pose's
+    confidence times the point's probability of lying on the object).
+    """
+
+    def __init__(self, size: int = 128, width: int = 64, **trunk: Any) -> None:
+        super().__init__(size=size, width=width, **trunk)
+        del self.offset, self.weight, self.seg, self.grid_x, self.grid_y
+        c = self.c
+        self.geo = nn.Sequential(
+            nn.Conv1d(3, 64, 1), nn.ReLU(inplace=True), nn.Conv1d(64, 128, 1), nn.ReLU(inplace=True)
+        )
+        self.col = nn.Sequential(nn.Conv1d(width, 128, 1), nn.ReLU(inplace=True))
+        self.glob = nn.Sequential(nn.Conv1d(256, 512, 1), nn.ReLU(inplace=True))
+        self.head = nn.Sequential(
+            nn.Conv1d(256 + 512, 256, 1),
+            nn.ReLU(inplace=True),
+            nn.Conv1d(256, 128, 1),
+            nn.ReLU(inplace=True),
+        )
+        self.rot = nn.Conv1d(128, c * 4, 1)
+        self.trans = nn.Conv1d(128, c * 3, 1)
+        self.conf = nn.Conv1d(128, c, 1)
+        self.seg = nn.Conv1d(128, 1, 1)
+        with torch.no_grad():  # start at the identity rotation and a zero offset
+            self.rot.weight.mul_(0.1)
+            self.rot.bias.copy_(torch.tensor([0.0, 0.0, 0.0, 1.0]).repeat(c))
+            self.trans.weight.mul_(0.1)
+            self.trans.bias.zero_()
+
+    def forward_raw(
+        self, image: torch.Tensor, points: torch.Tensor, points_uv: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(quaternions [B,C,N,4] unnormalised, translations [B,C,N,3] m, confidence logits
+        [B,C,N], on-object logits [B,N])."""
+        B, N, _ = points.shape
+        u4 = self.features4(image)
+        s = float(self.size)
+        grid = ((points_uv + 0.5) * (2.0 / s) - 1.0).view(B, 1, N, 2)  # the map's own extent
+        colour = F.grid_sample(u4, grid, mode="bilinear", align_corners=False).view(B, -1, N)
+        local = torch.cat([self.geo(points.transpose(1, 2) * 10.0), self.col(colour)], 1)
+        g = self.glob(local).mean(2, keepdim=True).expand(-1, -1, N)
+        h = self.head(torch.cat([local, g], 1))
+        c = self.c
+        quat = self.rot(h).view(B, c, 4, N).transpose(2, 3)
+        trans = 0.1 * self.trans(h).view(B, c, 3, N).transpose(2, 3)
+        return quat, trans, self.conf(h), self.seg(h).squeeze(1)
+
+    def forward(  # type: ignore[override]
+        self, image: torch.Tensor, points: torch.Tensor, points_uv: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        quat, trans, conf, seg = self.forward_raw(image, points, points_uv)
+        quat = quat / quat.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+        confidence = torch.sigmoid(conf) * torch.sigmoid(seg).unsqueeze(1)
+        return quat, trans, confidence
 
 
 class Keypoints3D(nn.Module):

@@ -1,7 +1,8 @@
 """Train a bundled pose model: ``kp2d`` (RGB crop -> 2D box keypoints), ``pvnet`` (RGB crop ->
 mask + unit vectors to the box keypoints, PVNet), ``nocs`` (RGB crop -> mask + normalised
-object coordinates, fitted to the depth by the service) or ``kp3d`` (RGB crop + depth points ->
-3D box keypoints by point voting).
+object coordinates, fitted to the depth by the service), ``dense`` (RGB crop + depth points ->
+a pose per point with its confidence, DenseFusion) or ``kp3d`` (RGB crop + depth points -> 3D
+box keypoints by point voting).
 
     python -m training.train_pose --kind kp2d --data training/data/lmo_syn [--resume]
 """
@@ -20,9 +21,11 @@ from training.datasets import Cache, PoseSet, build_cache
 from training.nets import (
     Keypoints2D,
     Keypoints3D,
+    MobileDensePose,
     MobileKeypoints2D,
     MobileNOCS,
     MobileVectorField,
+    quat_xyzw_to_matrix,
 )
 from training.paths import CKPT_DIR, WEIGHTS_DIR
 from training.trainer import add_common_args, epoch_loader, train
@@ -64,6 +67,19 @@ CONFIGS = {
         "pretrained": WEIGHTS_SOURCE,
         "init_from": "lmo-kp2d",
     },
+    # DenseFusion-style per-point poses from colour (sampled at each point's pixel) + depth
+    # points, on lmo-nocs's trunk (its trained weights are the starting point)
+    "dense": {
+        "name": "lmo-dense",
+        "size": 128,
+        "padding": 1.2,
+        "num_points": 256,
+        "points_uv": True,
+        "width": 64,
+        "arch": "mobilenetv2_dense",
+        "pretrained": WEIGHTS_SOURCE,
+        "init_from": "lmo-nocs",
+    },
     # the first bundled kp2d model: from scratch on 64 px crops
     "kp2d_scratch": {
         "name": "lmo-kp2d",
@@ -76,6 +92,10 @@ CONFIGS = {
     },
     "kp3d": {"name": "lmo-kp3d", "size": 48, "padding": 1.2, "num_points": 256, "width": 16},
 }
+
+
+# DenseFusion's weight of the confidence regulariser (its ``w``, with distances in metres)
+DENSE_CONF_W = 0.015
 
 
 def _rows(x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
@@ -195,6 +215,40 @@ def nocs_loss(model: MobileNOCS, batch: dict) -> tuple[torch.Tensor, dict[str, f
     }
 
 
+def dense_loss(model: MobileDensePose, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+    """DenseFusion's loss on the true class's row: per on-object point, the mean distance of
+    the box keypoints under its predicted pose to the true ones (the nearer of the keypoint set
+    and its symmetric twin, per point), weighted by the point's confidence with DenseFusion's
+    ``- w log c`` regulariser, plus the points' on-object cross-entropy."""
+    quat, trans, conf_logit, seg = model.forward_raw(
+        batch["image"], batch["points"], batch["points_uv"]
+    )
+    cls = batch["cls"]
+    quat, trans, conf = _rows(quat, cls), _rows(trans, cls), torch.sigmoid(_rows(conf_logit, cls))
+    R = quat_xyzw_to_matrix(quat)  # [B,N,3,3]
+    t = batch["points"] + trans  # [B,N,3] m, minus the point centroid
+    kp = torch.einsum("bnij,bkj->bnki", R, batch["kp_obj"]) + t.unsqueeze(2)  # [B,N,K,3]
+    dist = torch.minimum(
+        *[(kp - batch[k].unsqueeze(1)).norm(dim=-1).mean(-1) for k in ("kp3d", "kp3d_sym")]
+    )  # [B,N] m
+    on = batch["point_on_obj"]
+    n_on = on.sum().clamp(min=1.0)
+    l_pose = ((dist * conf - DENSE_CONF_W * torch.log(conf.clamp(min=1e-6))) * on).sum() / n_on
+    l_seg = F.binary_cross_entropy_with_logits(seg, on)
+    with torch.no_grad():
+        best = (conf * on).argmax(1)  # the pose the service keeps: the most confident point's
+        err_best = dist[torch.arange(len(cls)), best]
+        has = on.sum(1) > 0
+        err_mm = 1000.0 * ((dist * on).sum() / n_on).item()
+        best_mm = 1000.0 * (err_best[has].mean().item() if bool(has.any()) else 0.0)
+    return 10.0 * l_pose + l_seg, {
+        "pose": l_pose.item(),
+        "seg": l_seg.item(),
+        "err_mm": err_mm,
+        "best_mm": best_mm,
+    }
+
+
 def kp3d_loss(model: Keypoints3D, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
     cls = batch["cls"]
     votes, wts, seg, conf = model.forward_votes(batch["image"], batch["points"], cls)
@@ -218,6 +272,8 @@ def build_model(kind: str, width: int | None = None, pretrained: bool = True) ->
     (when a checkpoint is loaded next)."""
     cfg = CONFIGS[kind]
     w = width or cfg["width"]
+    if cfg.get("arch") == "mobilenetv2_dense":
+        return MobileDensePose(size=cfg["size"], width=w, pretrained=pretrained)
     if cfg.get("arch") == "mobilenetv2_nocs":
         return MobileNOCS(size=cfg["size"], width=w, pretrained=pretrained)
     if cfg.get("arch") == "mobilenetv2_vf":
@@ -263,6 +319,7 @@ def main(argv: list[str] | None = None) -> None:
             seed=a.seed,
             mask_size=cfg.get("mask_size", 0),
             nocs=cfg.get("nocs", False),
+            points_uv=cfg.get("points_uv", False),
         )
         for s in splits
     ]
@@ -272,7 +329,8 @@ def main(argv: list[str] | None = None) -> None:
     own = [CKPT_DIR / f"{cfg['name']}.pt", WEIGHTS_DIR / f"{cfg['name']}.fp16.pt"]
     if init and not any(p.exists() for p in own):  # a first run: start from the trunk's model
         cfg = {**cfg, "init_epoch": load_trunk(model, WEIGHTS_DIR / f"{init}.fp16.pt")}
-    loss_fn = {"kp3d": kp3d_loss, "pvnet": pvnet_loss, "nocs": nocs_loss}.get(a.kind, kp2d_loss)
+    losses = {"kp3d": kp3d_loss, "pvnet": pvnet_loss, "nocs": nocs_loss, "dense": dense_loss}
+    loss_fn = losses.get(a.kind, kp2d_loss)
     train(
         cfg["name"],
         model,

@@ -21,7 +21,12 @@ _BAND_PIXELS = 8192  # pixels per band of rows: (band, W, 3) float32 buffers of 
 _POINT = np.dtype((np.void, 12))  # one point's 3 float32 as a single item
 _PIXEL = np.dtype((np.void, 8))  # one pixel's 2 int32 as a single item
 
-__all__ = ["backproject_depth", "backproject_depth_with_pixels", "sample_points"]
+__all__ = [
+    "backproject_depth",
+    "backproject_depth_with_pixels",
+    "sample_indices",
+    "sample_points",
+]
 
 
 def _window(
@@ -165,12 +170,42 @@ def backproject_depth(
     return _backproject(depth, K, depth_scale_mm, box_xyxy, mask, with_pixels=False)[0]
 
 
+def sample_indices(n_pts: int, n: int, *, seed: int = 0) -> NDArray[np.intp]:
+    """Deterministically choose exactly ``n`` of ``n_pts`` rows: the indices that
+    :func:`sample_points` takes, for sampling other per-point arrays (pixels) alike.
+
+    Without replacement when ``n_pts >= n``; otherwise every row once plus ``n - n_pts`` repeats
+    drawn uniformly. Sorted, so rows keep their input order within the sample.
+
+    Args:
+        n_pts: number of rows to choose from.
+        n: number of indices wanted, >= 1.
+        seed: seed of ``np.random.default_rng``.
+
+    Returns:
+        (n,) sorted indices into ``0 .. n_pts - 1``.
+
+    Raises:
+        ShapeError: ``n < 1``.
+        DegenerateInput: ``n_pts == 0`` (nothing to sample from, e.g. no valid depth in the box).
+    """
+    if int(n) < 1:
+        raise ShapeError(f"n must be >= 1, got {n}", field="n")
+    n = int(n)
+    if n_pts == 0:
+        raise DegenerateInput("no points to sample from (no valid depth?)", field="pts")
+    rng = np.random.default_rng(seed)
+    if n_pts >= n:
+        return np.sort(rng.choice(n_pts, size=n, replace=False))
+    return np.sort(np.concatenate([np.arange(n_pts), rng.integers(0, n_pts, size=n - n_pts)]))
+
+
 def sample_points(pts: ArrayLike, n: int, *, seed: int = 0) -> NDArray[np.floating]:
     """Deterministically sample exactly ``n`` rows of ``pts`` (any frame and unit, dtype kept).
 
-    Without replacement when ``N >= n``; otherwise every point once plus ``n - N`` repeats drawn
-    uniformly. Rows keep their input order within the sample (sorted indices), so equal inputs and
-    seeds give equal outputs.
+    The rows :func:`sample_indices` chooses: without replacement when ``N >= n``; otherwise every
+    point once plus ``n - N`` repeats drawn uniformly. Rows keep their input order within the
+    sample (sorted indices), so equal inputs and seeds give equal outputs.
 
     Args:
         pts: (N, 3) points.
@@ -187,15 +222,4 @@ def sample_points(pts: ArrayLike, n: int, *, seed: int = 0) -> NDArray[np.floati
     arr = np.asarray(pts)
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ShapeError(f"pts must have shape (N, 3), got {arr.shape}", field="pts")
-    if int(n) < 1:
-        raise ShapeError(f"n must be >= 1, got {n}", field="n")
-    n = int(n)
-    n_pts = arr.shape[0]
-    if n_pts == 0:
-        raise DegenerateInput("no points to sample from (no valid depth?)", field="pts")
-    rng = np.random.default_rng(seed)
-    if n_pts >= n:
-        idx = np.sort(rng.choice(n_pts, size=n, replace=False))
-    else:
-        idx = np.sort(np.concatenate([np.arange(n_pts), rng.integers(0, n_pts, size=n - n_pts)]))
-    return arr[idx]
+    return arr[sample_indices(arr.shape[0], n, seed=seed)]

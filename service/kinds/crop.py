@@ -27,6 +27,13 @@ class CropWindow:
         """(..., 2) image pixels -> crop-normalised coordinates."""
         return (np.asarray(uv_px, dtype=np.float64) - np.array([self.x0, self.y0])) / self.side
 
+    def to_input_px(self, uv_px: np.ndarray, s: int) -> np.ndarray:
+        """(..., 2) image pixels -> pixels of the s x s network input, whose pixel i sits at
+        image ``x0 + i * side / s`` (the ``points_uv`` input, docs/model-contracts.md); not
+        clipped to 0 .. s - 1."""
+        offset = np.asarray(uv_px, dtype=np.float64) - np.array([self.x0, self.y0])
+        return offset * (s / self.side)
+
     def map_to_image_px(
         self, x: np.ndarray, y: np.ndarray, m: int, s: int
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -48,6 +48,8 @@ class Contract:
     inputs: Mapping[str, int]
     outputs: Mapping[str, int] = field(default_factory=dict)
     optional_outputs: Mapping[str, int] = field(default_factory=dict)
+    # inputs a model may take; the pipeline feeds each one its model declares
+    optional_inputs: Mapping[str, int] = field(default_factory=dict)
     # the kind has exactly one output, of this rank, under any name (yolov8's raw head)
     single_output_rank: int | None = None
     needs_depth: bool = False
@@ -131,6 +133,7 @@ def _check_ssd_outputs(m: ModelManifest, path: str) -> None:
 _IMAGES = {"images": 4}
 _CROP = {"image": 4}
 _CROP_POINTS = {"image": 4, "points": 3}
+_POINT_PIXELS = {"points_uv": 3}  # each point's pixel in the crop (pixel-wise fusion)
 
 KINDS: Mapping[str, DetectorKind | PoseKind] = {
     k.name: k
@@ -166,7 +169,13 @@ KINDS: Mapping[str, DetectorKind | PoseKind] = {
         ),
         PoseKind(
             name="keypoints3d",
-            contract=Contract(_CROP_POINTS, {"keypoints": 4}, {"confidence": 3}, needs_depth=True),
+            contract=Contract(
+                _CROP_POINTS,
+                {"keypoints": 4},
+                {"confidence": 3},
+                optional_inputs=_POINT_PIXELS,
+                needs_depth=True,
+            ),
             keypoints=KeypointAxis("keypoints", axis=2),
             solve=solve_keypoints3d,
         ),
@@ -175,6 +184,7 @@ KINDS: Mapping[str, DetectorKind | PoseKind] = {
             contract=Contract(
                 _CROP_POINTS,
                 {"rotation": 4, "translation": 4, "confidence": 3},
+                optional_inputs=_POINT_PIXELS,
                 needs_depth=True,
             ),
             solve=solve_densepose,

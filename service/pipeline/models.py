@@ -31,6 +31,7 @@ class PoseJob:
     image: np.ndarray  # (3, S, S) float32, normalised
     points: np.ndarray | None  # (N, 3) float32, metres, centred
     class_row: int  # row of the class axis to keep
+    points_uv: np.ndarray | None = None  # (N, 2) float32, each point's pixel in the crop
 
 
 def _item_error(exc: Exception) -> Exception:
@@ -90,6 +91,7 @@ class PoseBatch:
     def __init__(self, model: LoadedModel) -> None:
         self.model = model
         self.has_points = "points" in pose_kind(model.manifest.kind).contract.inputs
+        self.has_points_uv = model.manifest.input("points_uv") is not None  # optional input
 
     def __call__(self, jobs: list[PoseJob]) -> Sequence[dict[str, np.ndarray] | Exception]:
         feeds = {"image": np.stack([j.image for j in jobs]).astype(np.float32, copy=False)}
@@ -97,6 +99,11 @@ class PoseBatch:
             if any(j.points is None for j in jobs):
                 raise InferenceError("a crop without depth points reached an RGB-D model")
             feeds["points"] = np.stack([j.points for j in jobs]).astype(np.float32)  # type: ignore[misc]
+        if self.has_points_uv:
+            uvs = [j.points_uv for j in jobs if j.points_uv is not None]
+            if len(uvs) != len(jobs):
+                raise InferenceError("a crop without points_uv reached a model that takes them")
+            feeds["points_uv"] = np.stack(uvs).astype(np.float32)
         out = self.model.session.run(feeds)
         for name, arr in out.items():
             if arr.ndim < 2 or arr.shape[0] != len(jobs):
@@ -121,7 +128,8 @@ class PoseBatch:
         pre = self.model.manifest.preprocess
         h, w = pre.input_size
         pts = np.zeros((pre.num_points, 3), np.float32) if self.has_points else None
-        return PoseJob(image=np.zeros((3, h, w), np.float32), points=pts, class_row=0)
+        uv = np.zeros((pre.num_points, 2), np.float32) if self.has_points_uv else None
+        return PoseJob(image=np.zeros((3, h, w), np.float32), points=pts, class_row=0, points_uv=uv)
 
 
 _BY_ROLE: dict[str, type[DetectorBatch] | type[PoseBatch]] = {

@@ -12,7 +12,12 @@ import numpy as np
 
 from service.batching.worker import BatchWorker, ItemTiming
 from service.errors import DeadlineExceeded, DepthError, GeometryError, InputError
-from service.geometry.backproject import backproject_depth, sample_points
+from service.geometry.backproject import (
+    backproject_depth,
+    backproject_depth_with_pixels,
+    sample_indices,
+    sample_points,
+)
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
 from service.kinds.registry import pose_kind
 from service.kinds.solve import CropContext, Solution
@@ -133,6 +138,8 @@ class PosePipeline:
         self.kind = pose_model.manifest.kind
         kind = pose_kind(self.kind)
         self.needs_depth = kind.contract.needs_depth
+        # the model's optional input: each depth point's pixel in the crop
+        self.needs_points_uv = pose_model.manifest.input("points_uv") is not None
         self._solve = kind.solve
         self._det_norm = _normalisation(detector.manifest)
         self._pose_norm = _normalisation(pose_model.manifest)
@@ -181,18 +188,21 @@ class PosePipeline:
             box = tuple(float(v) for v in det.boxes_xyxy[i])
             window = crop_window(box, pre.crop_padding)
             image = self._pose_norm.to_chw(crop_and_resize(q.rgb, window, size))
-            pts_centred = centroid = observed_mm = None
+            pts_centred = centroid = observed_mm = points_uv = None
             if q.depth_mm is not None and (self.needs_depth or q.refine == "icp"):
-                pts_m = backproject_depth(q.depth_mm, q.K, 1.0, box_xyxy=np.asarray(box))
+                pts_m, uv_px = self._box_depth(q.depth_mm, q.K, box)
                 if len(pts_m) < MIN_DEPTH_POINTS:
                     log.debug("detection of object %d has %d depth points", oid, len(pts_m))
                     if self.needs_depth:
                         continue
                 else:
                     if pre.num_points > 0:
-                        sampled = sample_points(pts_m, pre.num_points, seed=0).astype(np.float64)
+                        idx = sample_indices(len(pts_m), pre.num_points, seed=0)
+                        sampled = pts_m[idx].astype(np.float64)  # sample_points(pts_m, n, seed=0)
                         centroid = sampled.mean(axis=0)
                         pts_centred = (sampled - centroid).astype(np.float32)
+                        if uv_px is not None:
+                            points_uv = window.to_input_px(uv_px[idx], size).astype(np.float32)
                     if q.refine == "icp":
                         keep = sample_points(pts_m, min(len(pts_m), ICP_MAX_OBSERVED), seed=1)
                         observed_mm = keep.astype(np.float64) * 1000.0
@@ -208,10 +218,19 @@ class PosePipeline:
                 size_m=q.size_m,
             )
             row = pm.classes.index(oid)
-            job = PoseJob(image=image, points=pts_centred, class_row=row)
+            job = PoseJob(image=image, points=pts_centred, class_row=row, points_uv=points_uv)
             crops.append(_Crop(ctx, job, oid, box, score, observed_mm))  # type: ignore[arg-type]
             taken[oid] = taken.get(oid, 0) + 1
         return crops
+
+    def _box_depth(
+        self, depth_mm: np.ndarray, K: np.ndarray, box: tuple[float, ...]
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """Camera-frame points (metres) of the valid depth in the box, and the (column, row)
+        pixel of each when the pose model takes ``points_uv`` (else None: not computed)."""
+        if self.needs_points_uv:
+            return backproject_depth_with_pixels(depth_mm, K, 1.0, box_xyxy=np.asarray(box))
+        return backproject_depth(depth_mm, K, 1.0, box_xyxy=np.asarray(box)), None
 
     # -- stage 3: geometry --------------------------------------------------------------------
     def solve_all(

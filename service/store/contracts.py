@@ -20,15 +20,19 @@ def _kind(m: ModelManifest, path: str) -> DetectorKind | PoseKind:
 
 def _check_inputs(m: ModelManifest, contract: Contract, path: str) -> None:
     declared = {t.name: t for t in m.inputs}
-    for name, rank in contract.inputs.items():
+    for name, rank in {**contract.inputs, **contract.optional_inputs}.items():
         spec = declared.get(name)
         if spec is None:
-            raise ManifestError(f"kind {m.kind} needs an input {name!r}", path=path, field="inputs")
+            if name in contract.inputs:
+                raise ManifestError(
+                    f"kind {m.kind} needs an input {name!r}", path=path, field="inputs"
+                )
+            continue
         if len(spec.shape) != rank:
             raise ManifestError(
                 f"input {name!r} must have rank {rank}", path=path, field=f"inputs.{name}.shape"
             )
-    extra = set(declared) - set(contract.inputs)
+    extra = set(declared) - set(contract.inputs) - set(contract.optional_inputs)
     if extra:
         raise ManifestError(
             f"kind {m.kind} takes no input(s) {', '.join(sorted(extra))}", path=path, field="inputs"

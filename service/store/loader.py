@@ -44,6 +44,7 @@ def onnx_session_factory(
     *,
     execution_provider: str = "cpu",
     device_id: int = 0,
+    allow_spinning: bool = True,
 ) -> SessionFactory:
     """Sessions on ``execution_provider`` (``onnx.execution_provider``); a provider that this
     onnxruntime build does not offer is refused here, before any model is read."""
@@ -56,6 +57,7 @@ def onnx_session_factory(
             inter_op_threads=inter_op_threads,
             execution_provider=execution_provider,
             device_id=device_id,
+            allow_spinning=allow_spinning,
         )
 
     return make

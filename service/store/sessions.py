@@ -90,7 +90,8 @@ def check_provider_available(
 
 
 class OnnxSession:
-    """An onnxruntime session with the store's thread and execution-provider settings.
+    """An onnxruntime session with the store's thread, spinning and execution-provider
+    settings.
 
     On CUDA and TensorRT a call goes through an IO binding (inputs from host memory, outputs
     allocated by onnxruntime on the device and copied back once); on the CPU it is a plain
@@ -106,6 +107,7 @@ class OnnxSession:
         execution_provider: str = "cpu",
         device_id: int = 0,
         io_binding: bool | None = None,
+        allow_spinning: bool = True,
     ) -> None:
         import onnxruntime as ort
 
@@ -116,6 +118,9 @@ class OnnxSession:
         opts.inter_op_num_threads = inter_op_threads
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.log_severity_level = 3
+        opts.add_session_config_entry(
+            "session.intra_op.allow_spinning", "1" if allow_spinning else "0"
+        )
         try:
             self._sess = ort.InferenceSession(str(path), sess_options=opts, providers=providers)
         except Exception as exc:  # onnxruntime raises its own untyped errors

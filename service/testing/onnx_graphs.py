@@ -145,8 +145,15 @@ def densepose_model(
     quat_xyzw: np.ndarray,
     t_minus_c_m: np.ndarray,
     confidence: np.ndarray,
+    *,
+    uv_weights: tuple[float, float] | None = None,
 ) -> Path:
-    """Per-point outputs; ``translation = (t - c) - points`` is computed from the input."""
+    """Per-point outputs; ``translation = (t - c) - points`` is computed from the input.
+
+    With ``uv_weights`` ``(wu, wv)`` the graph also takes ``points_uv`` [B, N, 2] and its
+    ``confidence`` is ``confidence + wu * u + wv * v`` per point: what reached the model shows
+    in the pose's confidence.
+    """
     n = num_points
     rot = np.tile(np.asarray(quat_xyzw, np.float32), (1, n, 1))
     conf = np.asarray(confidence, np.float32).reshape(1, n)
@@ -156,12 +163,28 @@ def densepose_model(
         helper.make_node("Unsqueeze", ["points", "axis1"], ["points_c"]),
         helper.make_node("Sub", ["tc", "points_c"], ["translation"]),
     ]
+    inputs: dict[str, list[int | str]] = {"image": ["B", 3, size, size], "points": ["B", n, 3]}
+    constants = {"rotation": rot}
+    computed: dict[str, list[int | str]] = {"translation": ["B", 1, n, 3]}
+    if uv_weights is None:
+        constants["confidence"] = conf
+    else:
+        inputs["points_uv"] = ["B", n, 2]
+        constants["confidence_base"] = conf
+        computed["confidence"] = ["B", 1, n]
+        extra += [
+            _const("uv_w", np.asarray(uv_weights, np.float32).reshape(2, 1)),
+            helper.make_node("MatMul", ["points_uv", "uv_w"], ["uv_score"]),  # [B, N, 1]
+            helper.make_node("Transpose", ["uv_score"], ["uv_score_t"], perm=[0, 2, 1]),
+            helper.make_node("Add", ["confidence_base", "uv_score_t"], ["confidence"]),
+        ]
     return constant_model(
         path,
-        {"image": ["B", 3, size, size], "points": ["B", n, 3]},
-        {"rotation": rot, "confidence": conf},
+        inputs,
+        constants,
         extra_nodes=extra,
-        extra_outputs={"translation": ["B", 1, n, 3]},
+        extra_outputs=computed,
+        hide=("confidence_base",),
     )
 
 

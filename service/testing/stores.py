@@ -237,6 +237,65 @@ _OUT_SPECS = {
 }
 
 
+def _densepose_graph(
+    path: Path,
+    depth_mm: np.ndarray,
+    box_img: np.ndarray,
+    confidence: np.ndarray,
+    uv_weights: tuple[float, float] | None = None,
+) -> Path:
+    """The scene's densepose graph: every point's pose is the true one (``densepose_model``)."""
+    pts_m = backproject_depth(depth_mm, K, 1.0, box_xyxy=box_img)
+    c = sample_points(pts_m, NUM_POINTS, seed=0).astype(np.float64).mean(axis=0)
+    quat = quat_xyzw_from_matrix(R_TRUE)[None]
+    return densepose_model(
+        path, CROP, NUM_POINTS, quat, T_TRUE_MM / 1000.0 - c, confidence, uv_weights=uv_weights
+    )
+
+
+def _write_pipeline(root: Path, name: str, model: str, kind: str, *, default: bool) -> None:
+    _write(
+        root,
+        f"pipelines/{name}.json",
+        {
+            "name": name,
+            "default": default,
+            "detector": "det",
+            "pose_model": model,
+            "object_set": "test",
+            "description": f"fixture pipeline of kind {kind}",
+        },
+    )
+
+
+# the points_uv fixture's confidence per point: 0.1 + wu * u + wv * v (u, v: crop pixels)
+UV_WEIGHTS = (0.25 / CROP, 0.5 / CROP)
+UV_BASE_CONFIDENCE = 0.1
+
+
+def write_densepose_uv(root: Path) -> str:
+    """Add to the store ``root`` (from :func:`build_store`) a densepose model that also takes
+    ``points_uv``, its confidence ``UV_BASE_CONFIDENCE + UV_WEIGHTS . (u, v)`` per point, and
+    its pipeline; returns the pipeline's name."""
+    _, _, depth_mm = scene_images()
+    _, box_img = detection_box()
+    name = "pose-densepose-uv"
+    conf = np.full(NUM_POINTS, UV_BASE_CONFIDENCE)
+    _densepose_graph(root / f"models/{name}/1/model.onnx", depth_mm, box_img, conf, UV_WEIGHTS)
+    inputs: _Specs = {
+        "image": ([-1, 3, CROP, CROP], "float32"),
+        "points": ([-1, NUM_POINTS, 3], "float32"),
+        "points_uv": ([-1, NUM_POINTS, 2], "float32"),
+    }
+    outputs = {n: (s, "float32") for n, s in _OUT_SPECS["densepose"].items()}
+    manifest = _manifest(
+        name, "pose", "densepose", inputs, outputs, input_size=[CROP, CROP], num_points=NUM_POINTS
+    )
+    _write(root, f"models/{name}/manifest.json", manifest)
+    _write_pipeline(root, "test-densepose-uv", name, "densepose", default=False)
+    return "test-densepose-uv"
+
+
 def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
     """A store with a detector and one pipeline ``test-<kind>`` per kind, all on one scene."""
     rgb_png, depth_png, depth_mm = scene_images()
@@ -251,18 +310,9 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
             extra["num_points"] = NUM_POINTS
         path = root / f"models/{name}/1/model.onnx"
         if kind == "densepose":
-            pts_m = backproject_depth(depth_mm, K, 1.0, box_xyxy=box_img)
-            c = sample_points(pts_m, NUM_POINTS, seed=0).astype(np.float64).mean(axis=0)
             conf = np.linspace(0.1, 0.6, NUM_POINTS)
             conf[17] = 0.95
-            densepose_model(
-                path,
-                CROP,
-                NUM_POINTS,
-                quat_xyzw_from_matrix(R_TRUE)[None],
-                T_TRUE_MM / 1000.0 - c,
-                conf,
-            )
+            _densepose_graph(path, depth_mm, box_img, conf)
         else:
             outs = _pose_outputs(kind, box_img, depth_mm)
             constant_model(path, {n: ["B", *s[0][1:]] for n, s in inputs.items()}, outs)
@@ -279,18 +329,7 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
                 **extra,
             ),
         )
-        _write(
-            root,
-            f"pipelines/test-{kind}.json",
-            {
-                "name": f"test-{kind}",
-                "default": kind == kinds[0],
-                "detector": "det",
-                "pose_model": name,
-                "object_set": "test",
-                "description": f"fixture pipeline of kind {kind}",
-            },
-        )
+        _write_pipeline(root, f"test-{kind}", name, kind, default=kind == kinds[0])
     pts = box_surface_points(2000, seed=1).astype(np.float32)
     (root / "objects/test/points").mkdir(parents=True, exist_ok=True)
     np.save(root / "objects/test/points/obj_000007.npy", pts)

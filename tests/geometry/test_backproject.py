@@ -7,6 +7,7 @@ from service.errors import DegenerateInput, DepthError, ShapeError
 from service.geometry.backproject import (
     backproject_depth,
     backproject_depth_with_pixels,
+    sample_indices,
     sample_points,
 )
 from service.geometry.transforms import project_points
@@ -86,6 +87,29 @@ def test_sample_points_deterministic_with_and_without_repeats() -> None:
         sample_points(np.zeros((0, 3)), 5)
     with pytest.raises(ShapeError):
         sample_points(pts, 0)
+
+
+def test_sample_points_takes_the_rows_of_sample_indices() -> None:
+    """``sample_points`` is unchanged by its ``sample_indices`` split: the same rows as before
+    (pinned), and the rows ``sample_indices`` gives, so pixels can be sampled alike."""
+    pts = np.arange(30, dtype=np.float32).reshape(10, 3)
+    pinned = {
+        (4, 1): [3, 4, 6, 9],
+        (4, 0): [2, 4, 5, 7],
+        (13, 1): [0, 1, 2, 3, 4, 4, 5, 5, 6, 7, 7, 8, 9],
+    }
+    for (n, seed), rows in pinned.items():
+        idx = sample_indices(len(pts), n, seed=seed)
+        assert idx.tolist() == rows
+        assert sample_points(pts, n, seed=seed).tobytes() == pts[rows].tobytes()
+    rng = np.random.default_rng(4)
+    big = rng.standard_normal((5000, 3))
+    for n in (1, 128, 4999, 5000, 6000):
+        np.testing.assert_array_equal(sample_points(big, n), big[sample_indices(len(big), n)])
+    with pytest.raises(DegenerateInput):
+        sample_indices(0, 5)
+    with pytest.raises(ShapeError):
+        sample_indices(10, 0)
 
 
 def test_large_image_matches_a_direct_reference() -> None:

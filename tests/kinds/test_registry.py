@@ -63,7 +63,8 @@ def test_the_fixture_model_of_each_kind_meets_its_contract(
 
 @pytest.mark.parametrize("name", list(KINDS))
 def test_each_kind_fits_the_batch_functions(name: str) -> None:
-    """What DetectorBatch and PoseBatch feed: ``images``; ``image`` and depth ``points``."""
+    """What DetectorBatch and PoseBatch feed: ``images``; ``image`` and depth ``points``, and
+    ``points_uv`` to a model of a points kind that declares it."""
     kind = KINDS[name]
     c = kind.contract
     if isinstance(kind, DetectorKind):
@@ -71,6 +72,7 @@ def test_each_kind_fits_the_batch_functions(name: str) -> None:
     else:
         assert c.inputs.get("image") == 4 and set(c.inputs) <= {"image", "points"}
         assert c.needs_depth or "points" not in c.inputs
+        assert set(c.optional_inputs) <= ({"points_uv"} if "points" in c.inputs else set())
         assert c.single_output_rank is None
     if kind.keypoints is not None:
         assert kind.keypoints.axis < c.outputs[kind.keypoints.output]
@@ -91,7 +93,7 @@ def _doc_rows() -> dict[str, tuple[object, ...]]:
         if m is None:
             continue
         name, role, inputs, outputs, depth, k_cell = m.groups()
-        ins = {n: len(dims.split(",")) for n, dims, _ in _TENSOR.findall(inputs)}
+        ins = {n: (len(dims.split(",")), bool(opt)) for n, dims, opt in _TENSOR.findall(inputs)}
         outs = {n: (len(dims.split(",")), bool(opt)) for n, dims, opt in _TENSOR.findall(outputs)}
         k = _K.match(k_cell)
         axis = (k[1], int(k[2]), int(k[3] or 1)) if k else None
@@ -102,13 +104,15 @@ def _doc_rows() -> dict[str, tuple[object, ...]]:
 
 def _described(kind: Kind) -> tuple[object, ...]:
     c = kind.contract
+    ins = {n: (r, False) for n, r in c.inputs.items()}
+    ins |= {n: (r, True) for n, r in c.optional_inputs.items()}
     outs = {n: (r, False) for n, r in c.outputs.items()}
     outs |= {n: (r, True) for n, r in c.optional_outputs.items()}
     if c.single_output_rank is not None:
         outs["*"] = (c.single_output_rank, False)
     ka = kind.keypoints
     axis = (ka.output, ka.axis, ka.per_keypoint) if ka is not None else None
-    return (kind.role, dict(c.inputs), outs, c.needs_depth, axis)
+    return (kind.role, ins, outs, c.needs_depth, axis)
 
 
 def test_the_docs_kinds_table_is_the_registry() -> None:

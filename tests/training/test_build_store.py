@@ -63,8 +63,9 @@ def test_exactly_one_default_pipeline(tmp_path: Path) -> None:
 
 
 def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
-    """With lmo-nocs in the store lmo-rgbd runs it, and lmo-kp3d keeps a pipeline of its own."""
-    for name in ("lmo-nocs", "lmo-pvnet", "lmo-kp3d"):
+    """With lmo-nocs in the store lmo-rgbd runs it, and lmo-kp3d keeps a pipeline of its own;
+    the vector-field and dense-pose models get theirs once exported."""
+    for name in ("lmo-nocs", "lmo-pvnet", "lmo-kp3d", "lmo-dense"):
         (tmp_path / "models" / name).mkdir(parents=True)
     write_pipelines(tmp_path)
     pipes = {
@@ -76,4 +77,5 @@ def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
         "lmo-rgbd": "lmo-nocs",
         "lmo-pvnet": "lmo-pvnet",
         "lmo-kp3d": "lmo-kp3d",
+        "lmo-dense": "lmo-dense",
     }

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("torch", reason="the training sets need the [train] extra's torch")
+torch = pytest.importorskip("torch", reason="the training sets need the [train] extra's torch")
 
 from service.geometry.transforms import box_keypoints_mm, project_points  # noqa: E402
 from service.pipeline.preprocess import crop_and_resize, crop_window  # noqa: E402
@@ -98,3 +98,44 @@ def test_nocs_targets_fit_back_to_the_pose_in_the_service(cache: Cache, lmo_dir:
     sol = solve_nocs({"nocs": item["nocs"].numpy(), "mask": valid}, ctx)
     assert np.allclose(sol.R_cam_from_obj, R, atol=1e-6)
     assert np.allclose(sol.t_cam_from_obj_mm, T_MM, atol=1e-3)
+
+
+def test_dense_targets_solve_back_to_the_pose_in_the_service(cache: Cache, lmo_dir: Path) -> None:
+    """A dense-pose crop's points_uv are the points' pixels in the service's crop, and the true
+    pose written as every point's prediction (the loss's zero) is the service's answer."""
+    from service.geometry.transforms import quat_xyzw_from_matrix
+    from service.kinds.solve import CropContext, solve_densepose
+    from service.store.manifest import SolverSettings
+    from service.store.objects import ObjectModel
+    from training.train_pose import dense_loss
+
+    ds = PoseSet(cache, 64, 1.2, 64, augment=False, lmo_dir=lmo_dir, points_uv=True)
+    item = ds[0]
+    box_xyxy = (330.0, 200.0, 400.0, 260.0)
+    window = crop_window(box_xyxy, 1.2)
+    pts, c, v, u = box_points(np.asarray(cache.depth[0]), K, np.array(box_xyxy), 64)
+    uv_image = window.to_image_px(item["points_uv"].numpy() / 64)  # input pixel i: x0 + i*side/S
+    assert np.allclose(uv_image, np.stack([u, v], 1), atol=1e-3)
+    n = len(pts)
+    quat = np.tile(quat_xyzw_from_matrix(R), (n, 1))
+    offsets = T_MM / 1000.0 - (pts + c)  # from each point to the object's origin
+    info = models_info(lmo_dir)[1]
+    box = {k: info[k] for k in ("min_x", "min_y", "min_z", "size_x", "size_y", "size_z")}
+    obj = ObjectModel(1, "ape", info["diameter"], box, box_keypoints_mm(info), (), ())
+    ctx = CropContext(window, obj, K, SolverSettings(), 64, pts_centred_m=pts, centroid_m=c)
+    outputs = {"rotation": quat, "translation": offsets, "confidence": np.ones(n)}
+    sol = solve_densepose(outputs, ctx)
+    assert np.allclose(sol.R_cam_from_obj, R, atol=1e-6)
+    assert np.allclose(sol.t_cam_from_obj_mm, T_MM, atol=1e-3)
+
+    # the same prediction has zero pose error in the training loss
+    class Exact(torch.nn.Module):
+        def forward_raw(self, image, points, points_uv):
+            b = len(points)
+            q = torch.from_numpy(quat).float().expand(b, 8, n, 4)
+            t = torch.from_numpy(offsets).float().expand(b, 8, n, 3)
+            return q, t, torch.full((b, 8, n), 5.0), torch.full((b, n), 5.0)
+
+    batch = {k: val[None] for k, val in item.items()}
+    _, logs = dense_loss(Exact(), batch)  # type: ignore[arg-type]
+    assert logs["err_mm"] < 1e-3 and logs["best_mm"] < 1e-3

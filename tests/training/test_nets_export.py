@@ -164,3 +164,43 @@ def test_vector_field_targets_vote_back_to_the_keypoints_in_the_service() -> Non
     outputs = {"mask": np.ones((m, m), np.float32), "vectors": target.reshape(-1, m, m)}
     sol = solve_vectorfield(outputs, ctx)
     assert np.allclose(sol.t_cam_from_obj_mm, T_TRUE_MM, atol=1.0)
+
+
+def test_dense_pose_model_exports_and_reads_each_points_pixel(tmp_path) -> None:
+    """The DenseFusion-style model: unit quaternions, confidences in 0..1, ONNX == torch at
+    another batch size, and its per-point outputs depend on where each point lies in the crop
+    (the colour feature is sampled at ``points_uv``)."""
+    from training.nets import MobileDensePose
+
+    torch.manual_seed(0)
+    net = MobileDensePose(size=64, width=16, pretrained=False).eval()
+    rng = np.random.default_rng(4)
+    feed = {
+        "image": rng.normal(size=(3, 3, 64, 64)).astype(np.float32),
+        "points": rng.normal(0, 0.03, size=(3, 32, 3)).astype(np.float32),
+        "points_uv": rng.uniform(0, 63, size=(3, 32, 2)).astype(np.float32),
+    }
+    names = ["rotation", "translation", "confidence"]
+    _export(net, {k: v[:2] for k, v in feed.items()}, names, tmp_path / "d.onnx")
+    out = ort.InferenceSession(str(tmp_path / "d.onnx")).run(None, feed)
+    rot, trans, conf = out
+    assert rot.shape == (3, 8, 32, 4) and trans.shape == (3, 8, 32, 3) and conf.shape == (3, 8, 32)
+    assert np.allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-5)
+    assert np.all((conf >= 0) & (conf <= 1))
+    with torch.no_grad():
+        ref = net(*(torch.from_numpy(v) for v in feed.values()))
+    for got, want in zip(out, ref, strict=True):
+        assert np.abs(got - want.numpy()).max() < 1e-4
+    moved = {**feed, "points_uv": feed["points_uv"][:, ::-1].copy()}
+    other = ort.InferenceSession(str(tmp_path / "d.onnx")).run(None, moved)[2]
+    assert np.abs(other - conf).max() > 1e-6
+
+
+def test_quaternion_matrices_match_the_service() -> None:
+    from service.geometry.transforms import matrix_from_quat_xyzw
+    from training.nets import quat_xyzw_to_matrix
+
+    q = np.random.default_rng(5).normal(size=(6, 4))
+    got = quat_xyzw_to_matrix(torch.from_numpy(q)).numpy()
+    for qi, Ri in zip(q, got, strict=True):
+        assert np.allclose(Ri, matrix_from_quat_xyzw(qi / np.linalg.norm(qi)), atol=1e-12)
