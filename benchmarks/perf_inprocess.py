@@ -81,11 +81,13 @@ def _query(
     return built.query
 
 
-async def _one_frame(rt: Runtime, p: PosePipeline, frame: Frame) -> tuple[float, int]:
+async def _one_frame(rt: Runtime, p: PosePipeline, frame: Frame) -> tuple[float, int, int, float]:
+    """(ms, detector batch size, crops, solve ms) of one frame."""
     t0 = time.perf_counter()
     q = await asyncio.to_thread(_query, rt, p, frame)
     result = await p.estimate(q)
-    return (time.perf_counter() - t0) * 1e3, result.batch_detector
+    ms = (time.perf_counter() - t0) * 1e3
+    return ms, result.batch_detector, result.crops, result.timings_ms.get("solve", 0.0)
 
 
 async def inprocess_step(
@@ -93,6 +95,8 @@ async def inprocess_step(
 ) -> dict[str, Any]:
     lat: list[float] = []
     batches: list[int] = []
+    crops: list[int] = []
+    solve: list[float] = []
     t_start = time.monotonic()
     measure_at, end = t_start + warmup_s, t_start + warmup_s + duration_s
     t_last = measure_at
@@ -102,11 +106,13 @@ async def inprocess_step(
         i = k
         while time.monotonic() < end:
             started = time.monotonic()
-            ms, b = await _one_frame(rt, p, frames[i % len(frames)])
+            ms, b, c, solve_ms = await _one_frame(rt, p, frames[i % len(frames)])
             i += n
             if started >= measure_at:
                 lat.append(ms)
                 batches.append(b)
+                crops.append(c)
+                solve.append(solve_ms)
                 t_last = max(t_last, time.monotonic())
 
     await asyncio.gather(*(worker(k) for k in range(n)))
@@ -118,6 +124,9 @@ async def inprocess_step(
         "p50_ms": float(np.percentile(lat, 50)),
         "p99_ms": float(np.percentile(lat, 99)),
         "mean_det_batch": float(np.mean(batches)),
+        "mean_crops": float(np.mean(crops)),
+        # solve time per crop over all frames: the cost of each extra object on real outputs
+        "solve_ms_per_crop": float(np.sum(solve) / max(np.sum(crops), 1)),
     }
 
 

@@ -6,8 +6,6 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from benchmarks.bench_gpu import gpu_markdown, gpu_target
 from service.bench.plot import Series, line_chart, side_by_side, write_png
 from service.bench.report import format_table
@@ -17,32 +15,25 @@ def _at(steps: list[dict], c: int) -> dict | None:
     return next((s for s in steps if s["concurrency"] == c), None)
 
 
+def _raw_limit_fps(raw: list[dict], crops_per_frame: float) -> float | None:
+    """Frames/s the two models alone allow: each at its best per-item cost (over the measured
+    batch sizes), one detector image plus ``crops_per_frame`` pose crops a frame."""
+    best = {}
+    for role in ("detector", "pose"):
+        rates = [x["items_per_s"] for x in raw if x["role"] == role and x["items_per_s"] > 0]
+        if not rates:
+            return None
+        best[role] = 1.0 / max(rates)
+    return 1.0 / (best["detector"] + crops_per_frame * best["pose"])
+
+
 def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
+    """The performance issue's targets (ratios in one run) and the default pipeline's cost."""
     svc = r["http"].get("sextant") or []
     naive = r["http"].get("naive") or []
     lit = r["http"].get("litserve") or []
     inproc = r["inprocess"]
     out: list[tuple[str, str, bool | None]] = []
-    sat = max((s["throughput_rps"] for s in svc), default=None)
-    batched = max((s["throughput_fps"] for s in inproc if s["concurrency"] > 1), default=None)
-    if sat is not None and batched:
-        out.append(
-            (
-                "service throughput at saturation >= 90% of in-process batched",
-                f"{sat:.1f} vs {batched:.1f} req/s ({100 * sat / batched:.0f}%)",
-                sat >= 0.9 * batched,
-            )
-        )
-    s16, n16 = _at(svc, 16), _at(naive, 16)
-    if s16 and n16 and n16["throughput_rps"] > 0:
-        ratio = s16["throughput_rps"] / n16["throughput_rps"]
-        out.append(
-            (
-                ">= 1.5x the naive baseline at concurrency 16",
-                f"{s16['throughput_rps']:.1f} vs {n16['throughput_rps']:.1f} req/s ({ratio:.2f}x)",
-                ratio >= 1.5,
-            )
-        )
     if svc and lit and any(s["latency_ms"] for s in lit):
         peak = max((s for s in lit if s["latency_ms"]), key=lambda s: s["throughput_rps"])
         ok = [
@@ -51,32 +42,67 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
             if s["latency_ms"] and s["latency_ms"]["p99"] <= peak["latency_ms"]["p99"]
         ]
         best = max(ok, key=lambda s: s["throughput_rps"], default=None)
-        met = best is not None and best["throughput_rps"] >= peak["throughput_rps"]
+        met = best is not None and best["throughput_rps"] >= 1.2 * peak["throughput_rps"]
         detail = (
             f"LitServe peak {peak['throughput_rps']:.1f} req/s at p99 "
             f"{peak['latency_ms']['p99']:.1f} ms (c={peak['concurrency']}); service best at "
             f"p99 <= that: "
-            + (f"{best['throughput_rps']:.1f} req/s (c={best['concurrency']})" if best else "none")
-        )
-        out.append((">= LitServe's throughput at equal or lower p99", detail, met))
-    s1 = _at(svc, 1)
-    single = _at(inproc, 1)
-    if s1 and s1["latency_ms"] and single:
-        out.append(
-            (
-                "p50 at concurrency 1 <= in-process single-frame latency + 3 ms",
-                f"{s1['latency_ms']['p50']:.1f} vs {single['p50_ms']:.1f} + 3 ms",
-                s1["latency_ms"]["p50"] <= single["p50_ms"] + 3.0,
+            + (
+                f"{best['throughput_rps']:.1f} req/s (c={best['concurrency']}, "
+                f"{best['throughput_rps'] / peak['throughput_rps']:.2f}x)"
+                if best
+                else "none"
             )
         )
-    objs = r["objects"]
-    if len(objs) >= 2:
-        slope = float(np.polyfit([o["objects"] for o in objs], [o["solve_ms"] for o in objs], 1)[0])
+        out.append(("peak throughput >= 1.2x LitServe's at equal or lower p99", detail, met))
+    s16, n16 = _at(svc, 16), _at(naive, 16)
+    if s16 and n16 and n16["throughput_rps"] > 0:
+        ratio = s16["throughput_rps"] / n16["throughput_rps"]
         out.append(
             (
-                "each extra object per image costs <= 0.5 ms of solve time",
-                f"{slope:.3f} ms per object (least-squares slope)",
-                slope <= 0.5,
+                ">= 2x the naive app's throughput at concurrency 16",
+                f"{s16['throughput_rps']:.1f} vs {n16['throughput_rps']:.1f} req/s ({ratio:.2f}x)",
+                ratio >= 2.0,
+            )
+        )
+    s1, n1, single = _at(svc, 1), _at(naive, 1), _at(inproc, 1)
+    if s1 and s1["latency_ms"] and n1 and n1["latency_ms"] and single:
+        p50, naive_p50 = s1["latency_ms"]["p50"], n1["latency_ms"]["p50"]
+        out.append(
+            (
+                "p50 at concurrency 1 <= the naive app's and <= in-process single-frame + 2 ms",
+                f"{p50:.1f} vs naive {naive_p50:.1f} ms and in-process {single['p50_ms']:.1f} "
+                "+ 2 ms",
+                p50 <= naive_p50 and p50 <= single["p50_ms"] + 2.0,
+            )
+        )
+    crops = [s["mean_crops"] for s in inproc if s.get("mean_crops")]
+    limit = _raw_limit_fps(r.get("raw") or [], crops[0]) if crops else None
+    if limit and inproc:
+        best_fps = max(s["throughput_fps"] for s in inproc)
+        out.append(
+            (
+                "in-process pipeline >= 50% of the raw-model limit",
+                f"{best_fps:.1f} vs {limit:.1f} frames/s ({100 * best_fps / limit:.0f}%; "
+                f"{crops[0]:.1f} crops a frame at each model's best batch size)",
+                best_fps >= 0.5 * limit,
+            )
+        )
+    if single and single.get("solve_ms_per_crop") is not None:
+        per = single["solve_ms_per_crop"]
+        out.append(
+            (
+                "each extra object <= 0.3 ms of solve on real model outputs",
+                f"{per:.3f} ms per object (solve time / crops over the frames at c=1)",
+                per <= 0.3,
+            )
+        )
+    if single:
+        out.append(
+            (
+                "the default pipeline <= 60 ms per 640x480 frame at concurrency 1 (in process)",
+                f"p50 {single['p50_ms']:.1f} ms",
+                single["p50_ms"] <= 60.0,
             )
         )
     if "gpu" in r:

@@ -18,13 +18,15 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from service.cpus import available_cpus
 
+
 class OnnxSettings(BaseModel):
     intra_op_threads: int = Field(default_factory=available_cpus, ge=1)
     inter_op_threads: int = Field(default=1, ge=1)
     # whether onnxruntime's intra-op threads busy-wait for work between operators (its
-    # "session.intra_op.allow_spinning"); a spinning pool keeps a core while another model's
-    # session or the HTTP code needs it (docs/performance.md)
-    allow_spinning: bool = True
+    # "session.intra_op.allow_spinning", on by default in onnxruntime); off here: the detector's
+    # and the pose model's pools otherwise spin on the cores that the other model, the crops and
+    # the solvers need (c=1 p50 55 vs 88 ms in process, docs/performance.md)
+    allow_spinning: bool = False
     # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
     # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu
     execution_provider: Literal["cpu", "cuda", "tensorrt"] = "cpu"

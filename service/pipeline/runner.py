@@ -100,6 +100,7 @@ class PipelineResult:
     timings_ms: dict[str, float] = field(default_factory=dict)
     batch_detector: int = 0
     batch_pose: list[int] = field(default_factory=list)
+    crops: int = 0  # detections cropped and sent to the pose model
 
 
 def _normalisation(m: ModelManifest) -> Normalisation:
@@ -368,4 +369,5 @@ class PosePipeline:
             },
             batch_detector=det_t.batch_size,
             batch_pose=[t.batch_size for t in calls.values()],
+            crops=len(crops),
         )

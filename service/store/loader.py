@@ -44,7 +44,7 @@ def onnx_session_factory(
     *,
     execution_provider: str = "cpu",
     device_id: int = 0,
-    allow_spinning: bool = True,
+    allow_spinning: bool = False,
 ) -> SessionFactory:
     """Sessions on ``execution_provider`` (``onnx.execution_provider``); a provider that this
     onnxruntime build does not offer is refused here, before any model is read."""

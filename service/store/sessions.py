@@ -107,7 +107,7 @@ class OnnxSession:
         execution_provider: str = "cpu",
         device_id: int = 0,
         io_binding: bool | None = None,
-        allow_spinning: bool = True,
+        allow_spinning: bool = False,
     ) -> None:
         import onnxruntime as ort
 

@@ -17,26 +17,40 @@ def _step(c: int, rps: float, p50: float, p99: float) -> dict:
 def test_targets_are_judged_from_the_sections() -> None:
     r = {
         "http": {
-            "sextant": [_step(1, 50, 10.0, 12.0), _step(16, 190, 80.0, 100.0)],
-            "naive": [_step(1, 60, 8.0, 9.0), _step(16, 100, 150.0, 300.0)],
+            "sextant": [_step(1, 50, 10.0, 12.0), _step(16, 220, 80.0, 100.0)],
+            "naive": [_step(1, 60, 11.0, 12.0), _step(16, 100, 150.0, 300.0)],
             "litserve": [_step(1, 40, 20.0, 25.0), _step(16, 180, 90.0, 120.0)],
         },
-        "inprocess": [{"concurrency": 1, "throughput_fps": 90.0, "p50_ms": 8.0},
-                      {"concurrency": 8, "throughput_fps": 200.0, "p50_ms": 40.0}],
-        "objects": [{"objects": 1, "solve_ms": 0.3}, {"objects": 8, "solve_ms": 2.4}],
+        "raw": [{"role": "detector", "items_per_s": 400.0},
+                {"role": "detector", "items_per_s": 500.0},
+                {"role": "pose", "items_per_s": 1000.0}],
+        "inprocess": [{"concurrency": 1, "throughput_fps": 90.0, "p50_ms": 8.5, "mean_crops": 5.0,
+                       "solve_ms_per_crop": 0.25},
+                      {"concurrency": 8, "throughput_fps": 200.0, "p50_ms": 40.0, "mean_crops": 5.0,
+                       "solve_ms_per_crop": 0.3}],
+        "objects": [],
     }  # fmt: skip
+    met = {name: (ok, detail) for name, detail, ok in evaluate_targets(r)}
+    assert len(met) == 6
+    lit = "peak throughput >= 1.2x LitServe's at equal or lower p99"
+    naive16 = ">= 2x the naive app's throughput at concurrency 16"
+    c1 = "p50 at concurrency 1 <= the naive app's and <= in-process single-frame + 2 ms"
+    raw = "in-process pipeline >= 50% of the raw-model limit"
+    solve = "each extra object <= 0.3 ms of solve on real model outputs"
+    cost = "the default pipeline <= 60 ms per 640x480 frame at concurrency 1 (in process)"
+    assert all(met[k][0] is True for k in (lit, naive16, c1, raw, solve, cost)), met
+    # the raw limit: 1 / (1/500 + 5/1000) = 142.9 frames/s; 200 is 140% of it
+    assert "142.9 frames/s (140%" in met[raw][1]
+    r["http"]["sextant"][1]["throughput_rps"] = 200  # 1.11x LitServe, 2.0x naive
+    r["http"]["sextant"][0]["latency_ms"]["p50"] = 11.5  # over naive's 11.0 and 8.5 + 2
+    r["inprocess"][0]["solve_ms_per_crop"] = 0.4
+    r["inprocess"][1]["throughput_fps"] = 70.0  # 49% of the limit
+    r["inprocess"][0]["p50_ms"] = 61.0
     met = {name: ok for name, _, ok in evaluate_targets(r)}
-    assert len(met) == 5
-    assert met["service throughput at saturation >= 90% of in-process batched"] is True
-    assert met[">= 1.5x the naive baseline at concurrency 16"] is True
-    assert met[">= LitServe's throughput at equal or lower p99"] is True
-    assert met["p50 at concurrency 1 <= in-process single-frame latency + 3 ms"] is True
-    assert met["each extra object per image costs <= 0.5 ms of solve time"] is True
-    r["objects"][1]["solve_ms"] = 8.0
-    r["http"]["sextant"][1]["throughput_rps"] = 120
-    met = {name: ok for name, _, ok in evaluate_targets(r)}
-    assert met["each extra object per image costs <= 0.5 ms of solve time"] is False
-    assert met[">= LitServe's throughput at equal or lower p99"] is False
+    assert met[lit] is False and met[naive16] is True
+    assert met[c1] is False and met[solve] is False and met[cost] is False
+    r["inprocess"][0]["throughput_fps"] = 60.0
+    assert {name: ok for name, _, ok in evaluate_targets(r)}[raw] is False
 
 
 @pytest.mark.parametrize("kind", ["keypoints2d", "keypoints3d"])

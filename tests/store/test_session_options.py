@@ -33,9 +33,16 @@ def test_allow_spinning_reaches_every_session(scenario: Scenario, spin: bool, en
     assert _spin_entries(Runtime(settings)) == {entry}
 
 
-def test_allow_spinning_reads_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setenv("SEXTANT_ONNX__ALLOW_SPINNING", "false")
+def test_spinning_is_off_unless_asked_for(
+    scenario: Scenario, monkeypatch: pytest.MonkeyPatch
+) -> None:
     assert load_settings().onnx.allow_spinning is False
+    rt = Runtime(
+        make_settings(scenario.store, onnx={"intra_op_threads": 1}, batching={"warmup": False})
+    )
+    assert _spin_entries(rt) == {"0"}
+    monkeypatch.setenv("SEXTANT_ONNX__ALLOW_SPINNING", "true")
+    assert load_settings().onnx.allow_spinning is True
 
 
 @pytest.mark.parametrize(
