@@ -46,6 +46,7 @@ paths:
                   enum:
                   - none
                   - icp
+                  description: 'unset: the pipeline''s default refine (GET /v1/models)'
                 timeout_ms:
                   type: integer
                   minimum: 1.0
@@ -166,6 +167,7 @@ paths:
                   enum:
                   - none
                   - icp
+                  description: 'unset: the pipeline''s default refine (GET /v1/models)'
                 timeout_ms:
                   type: integer
                   minimum: 1.0
@@ -1276,6 +1278,11 @@ components:
         needs_depth:
           type: boolean
           title: Needs Depth
+        refine:
+          type: string
+          title: Refine
+          description: the refinement a request that sets no `refine` gets when it has depth
+          default: none
         detector:
           $ref: '#/components/schemas/ModelOut'
         pose_model:
@@ -1755,12 +1762,16 @@ components:
           default: null
           title: Max Detections
         refine:
-          default: none
-          enum:
-          - none
-          - icp
+          anyOf:
+          - enum:
+            - none
+            - icp
+            type: string
+          - type: 'null'
+          default: null
+          description: 'icp: refine each pose on the depth points of its box; none: do not; unset: the
+            pipeline''s default (its `refine`, applied when the request has depth)'
           title: Refine
-          type: string
         timeout_ms:
           anyOf:
           - minimum: 1

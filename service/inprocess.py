@@ -50,7 +50,7 @@ class InProcessPipeline:
         camera: dict[str, Any],
         *,
         timeout_ms: int | None = None,
-        refine: str = "none",
+        refine: str | None = None,
         objects: Sequence[int | str] | None = None,
         min_confidence: float = 0.0,
         max_detections: int | None = None,

@@ -92,9 +92,9 @@ def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
 
 
 def write_pipelines(store: Path) -> None:
-    """lmo-rgb (the default) and lmo-rgbd (RGB-D: lmo-nocs once exported, the better of the two
-    RGB-D models on the test splits, else lmo-kp3d), then a pipeline named after each other
-    exported pose model."""
+    """lmo-rgb (the default) and lmo-rgbd (RGB-D: lmo-nocs refined by ICP once exported, the
+    better of the RGB-D models on the test splits, else lmo-kp3d), then a pipeline named after
+    each other exported pose model."""
     root = store / "pipelines"
     root.mkdir(parents=True, exist_ok=True)
     nocs = (store / "models" / "lmo-nocs").is_dir()
@@ -121,6 +121,10 @@ def write_pipelines(store: Path) -> None:
             "detector": "lmo-detector",
             "pose_model": "lmo-nocs" if nocs else "lmo-kp3d",
             "object_set": "lmo",
+            # ICP on the depth by default: 72.5 -> 79.7% ADD(-S) with lmo-nocs on 40 frames of
+            # the domain-shift split (python -m training.evaluate --pipeline lmo-rgbd
+            # --pipeline lmo-rgbd+none)
+            "refine": "icp" if nocs else "none",
             "solver": SOLVER,
         },
     ]

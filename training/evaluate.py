@@ -38,17 +38,37 @@ from training.paths import CKPT_DIR
 
 __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator", "side_by_side"]
 
-PIPELINES = ("lmo-rgb", "lmo-pvnet", "lmo-rgbd", "lmo-kp3d")
+PIPELINES = (
+    "lmo-rgb",
+    "lmo-pvnet",
+    "lmo-rgbd",
+    "lmo-rgbd+none",
+    "lmo-kp3d",
+    "lmo-dense",
+    "lmo-dense+icp",
+)
+# "<pipeline>+icp" / "<pipeline>+none": the pipeline with the request option refine=icp (ICP of
+# the object's points onto the depth points of its box) / refine=none; a plain name leaves
+# refine unset (the pipeline's default)
+REFINE_SUFFIXES = ("icp", "none")
+
+
+def split_name(name: str) -> tuple[str, str | None]:
+    """``lmo-dense+icp`` -> ("lmo-dense", "icp"); a plain name -> (name, None)."""
+    base, sep, refine = name.rpartition("+")
+    return (base, refine) if sep and refine in REFINE_SUFFIXES else (name, None)
 
 
 def recording_estimator(
     runner: InProcessPipeline,
     detections: list[list[Detection]],
     sizes: list[list[SizedPose]] | None = None,
+    refine: str | None = None,
 ) -> Any:
     """``sextant eval``'s in-process estimator that also appends each call's detections (the
     boxes behind the returned poses) to ``detections``, one list per call, failed calls too,
-    and, with ``sizes``, the poses that carry an estimated size."""
+    and, with ``sizes``, the poses that carry an estimated size; ``refine`` is the request
+    option (None: the pipeline's default)."""
 
     def estimate(rgb: bytes, depth: bytes | None, camera: dict[str, float]) -> list[Estimate]:
         found: list[Detection] = []
@@ -56,7 +76,7 @@ def recording_estimator(
         sized: list[SizedPose] = []
         if sizes is not None:
             sizes.append(sized)
-        result, decode_ms = runner.estimate_bytes(rgb, depth, camera)
+        result, decode_ms = runner.estimate_bytes(rgb, depth, camera, refine=refine)
         timings = {**result.timings_ms, "decode": decode_ms}
         found.extend(Detection(p.object_id, p.detection_score, p.bbox_xyxy) for p in result.poses)
         sized.extend(
@@ -116,7 +136,8 @@ def evaluate(
     }
     settings = {} if threads is None else {"onnx": {"intra_op_threads": threads}}
     for name in pipelines:
-        runner = InProcessPipeline(store, name, **settings)
+        pipeline, refine = split_name(name)
+        runner = InProcessPipeline(store, pipeline, **settings)
         out = Path(reports_dir) / name if reports_dir is not None else None
         calls: list[list[Detection]] = []
         sizes: list[list[SizedPose]] = []
@@ -126,7 +147,7 @@ def evaluate(
                 data,
                 split=split,
                 targets=targets,
-                estimator=recording_estimator(runner, calls, sizes),
+                estimator=recording_estimator(runner, calls, sizes, refine),
                 out_dir=out,
                 timings=timings,
             )
@@ -255,7 +276,9 @@ def main(argv: list[str] | None = None) -> None:
         "--pipeline",
         action="append",
         default=None,
-        help=f"pipeline to run (repeatable; default those of {', '.join(PIPELINES)} in the store)",
+        help=f"pipeline to run, NAME+icp / NAME+none with refine=icp / none (repeatable; "
+        "default those of "
+        f"{', '.join(PIPELINES)} in the store)",
     )
     ap.add_argument("--threads", type=int, default=2, help="onnxruntime intra-op threads")
     ap.add_argument("--vsd", action="store_true", help="also VSD (slow: renders depth on CPU)")
@@ -271,7 +294,11 @@ def main(argv: list[str] | None = None) -> None:
         a.split,
         frames=a.frames,
         pipelines=a.pipeline
-        or [p for p in PIPELINES if (Path(a.store) / "pipelines" / f"{p}.json").exists()],
+        or [
+            p
+            for p in PIPELINES
+            if (Path(a.store) / "pipelines" / f"{split_name(p)[0]}.json").exists()
+        ],
         reports_dir=out.with_suffix(""),
         threads=a.threads,
         with_vsd=a.vsd,

@@ -28,6 +28,7 @@
 #   dense r1      the same data, lr 1e-3, 110 min: DenseFusion-style per-point poses on
 #                 lmo-nocs's trunk, initialised from the nocs weights of r1 (side by side with
 #                 kp2d r6)
+#   nocs r2       the same data, lr 5e-4, 90 min (resumed from r1; after detector r6)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -99,7 +100,7 @@ round pvnet r1 100 1e-3 train_dense train_photo &
 round nocs r1 110 1e-3 train_dense train_photo &
 wait
 round kp2d r6 140 4e-4 train_dense train_photo &
-round detector r6 40 3e-4 train_dense train_photo &
+{ round detector r6 40 3e-4 train_dense train_photo && round nocs r2 90 5e-4 train_dense train_photo; } &
 round dense r1 110 1e-3 train_dense train_photo &
 wait
 

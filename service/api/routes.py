@@ -82,7 +82,11 @@ _MULTIPART_SCHEMA = {
         "objects": {"type": "string", "description": "comma-separated ids or names"},
         "min_confidence": {"type": "number", "minimum": 0, "maximum": 1},
         "max_detections": {"type": "integer", "minimum": 1},
-        "refine": {"type": "string", "enum": ["none", "icp"]},
+        "refine": {
+            "type": "string",
+            "enum": ["none", "icp"],
+            "description": "unset: the pipeline's default refine (GET /v1/models)",
+        },
         "timeout_ms": {"type": "integer", "minimum": 1},
         "boxes": {
             "type": "string",
@@ -277,6 +281,7 @@ def _pipeline_out(rt: Runtime, p: PosePipeline) -> PipelineOut:
         description=p.manifest.description,
         kind=p.kind,
         needs_depth=p.needs_depth,
+        refine=p.manifest.refine,
         detector=_model_out(rt, p.detector),
         pose_model=_model_out(rt, p.pose_model),
         object_set=p.objects.name,

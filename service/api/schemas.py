@@ -153,6 +153,10 @@ class PipelineOut(BaseModel):
     description: str
     kind: str
     needs_depth: bool
+    refine: str = Field(
+        default="none",
+        description="the refinement a request that sets no `refine` gets when it has depth",
+    )
     detector: ModelOut
     pose_model: ModelOut
     object_set: str

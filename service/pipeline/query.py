@@ -52,7 +52,11 @@ class PoseOptions(BaseModel):
     )
     min_confidence: float = Field(default=0.0, ge=0.0, le=1.0)
     max_detections: int | None = Field(default=None, ge=1)
-    refine: Literal["none", "icp"] = "none"
+    refine: Literal["none", "icp"] | None = Field(
+        default=None,
+        description="icp: refine each pose on the depth points of its box; none: do not; "
+        "unset: the pipeline's default (its `refine`, applied when the request has depth)",
+    )
     timeout_ms: int | None = Field(default=None, ge=1, description="deadline for this request")
     boxes: list[BoxIn] | None = Field(
         default=None,
@@ -129,6 +133,7 @@ class _Checked:
     max_detections: int
     objects: frozenset[int] | None
     boxes: tuple[GivenBox, ...] | None = None
+    refine: str = "none"
 
 
 def _given_boxes(
@@ -227,7 +232,7 @@ def check_options(
             objects = frozenset(pipeline.objects.resolve([str(o) for o in options.objects]))
         except ValueError as exc:  # names the unknown entries, each at most 64 characters
             raise InputError(f"objects: {echo(str(exc), 400)}", field="objects") from None
-    if options.refine not in ("none", "icp"):  # a model_construct()ed copy is not validated
+    if options.refine not in (None, "none", "icp"):  # a model_construct()ed copy is not validated
         raise InputError(
             f"refine must be 'none' or 'icp', got {echo(options.refine)}", field="refine"
         )
@@ -237,6 +242,8 @@ def check_options(
         )
     if not has_depth and options.refine == "icp":
         raise DepthError("refine=icp needs a depth image", field="depth")
+    # unset: the pipeline's default, which needs the depth it refines on
+    refine = options.refine or (pipeline.manifest.refine if has_depth else "none")
     if options.size_m is not None and not any(
         pipeline.objects.objects[oid].scale_axis is not None
         for oid in pipeline.pose_model.manifest.classes
@@ -249,7 +256,7 @@ def check_options(
     boxes = None
     if options.boxes is not None:
         boxes = _given_boxes(options.boxes, pipeline, max_det)
-    return _Checked(timeout_ms, max_det, objects, boxes)
+    return _Checked(timeout_ms, max_det, objects, boxes, refine)
 
 
 def _timeout_ms(options: PoseOptions, limits: LimitSettings) -> int:
@@ -300,7 +307,7 @@ def build_query(
         objects=checked.objects,
         min_confidence=options.min_confidence,
         max_detections=checked.max_detections,
-        refine=options.refine,
+        refine=checked.refine,
         boxes=checked.boxes,
         size_m=options.size_m,
     )

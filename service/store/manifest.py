@@ -123,6 +123,8 @@ class PipelineManifest(_Strict):
     # detections kept per object and image: an integer, or null for the object set's
     # ``max_instances`` of each object (unlimited where it gives none)
     max_instances_per_object: int | None = Field(default=None, ge=1)
+    # the refinement a request gets when it does not name one (``refine`` unset) and has depth
+    refine: Literal["none", "icp"] = "none"
     solver: SolverSettings = Field(default_factory=SolverSettings)
 
 

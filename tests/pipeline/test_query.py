@@ -133,6 +133,20 @@ def test_refine_is_validated(runtime: Runtime) -> None:
     )
 
 
+def test_an_unset_refine_takes_the_pipelines_default_when_there_is_depth(
+    runtime: Runtime, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    p = runtime.pipeline("test-keypoints2d")
+    assert p.manifest.refine == "none"
+    assert check_options(PoseOptions(), LIMITS, p, has_depth=True).refine == "none"
+    monkeypatch.setattr(p, "manifest", p.manifest.model_copy(update={"refine": "icp"}))
+    assert check_options(PoseOptions(), LIMITS, p, has_depth=True).refine == "icp"
+    # the default needs depth to refine on: an RGB-only request is not refused, just not refined
+    assert check_options(PoseOptions(), LIMITS, p, has_depth=False).refine == "none"
+    said = parse_options({"refine": "none"})
+    assert check_options(said, LIMITS, p, has_depth=True).refine == "none"
+
+
 def test_options_are_checked_before_any_image_is_decoded(runtime: Runtime) -> None:
     _raises(
         InputError,

@@ -68,9 +68,14 @@ def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
     for name in ("lmo-nocs", "lmo-pvnet", "lmo-kp3d", "lmo-dense"):
         (tmp_path / "models" / name).mkdir(parents=True)
     write_pipelines(tmp_path)
-    pipes = {
-        p["name"]: p["pose_model"]
+    manifests = {
+        p["name"]: p
         for p in (json.loads(f.read_text()) for f in (tmp_path / "pipelines").glob("*.json"))
+    }
+    pipes = {name: p["pose_model"] for name, p in manifests.items()}
+    # lmo-rgbd refines on the depth unless the request says refine=none; the others do not
+    assert {n: p["refine"] for n, p in manifests.items() if p.get("refine", "none") != "none"} == {
+        "lmo-rgbd": "icp"
     }
     assert pipes == {
         "lmo-rgb": "lmo-kp2d",

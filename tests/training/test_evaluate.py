@@ -12,7 +12,7 @@ import pytest
 from service.eval.bop_io import Target
 from service.eval.cli import add_eval_parser
 from service.testing.stores import BOX_MM, DIAMETER_MM, OBJECT_ID, box_surface_points, build_store
-from training.evaluate import evaluate, first_frames, markdown, side_by_side
+from training.evaluate import evaluate, first_frames, markdown, side_by_side, split_name
 
 PIPELINES = ("test-keypoints2d", "test-keypoints3d")
 
@@ -107,6 +107,26 @@ def test_scores_are_sextant_evals_and_the_poses_are_found(
     ours = summary["pipelines"][PIPELINES[0]]["scores"]
     for key in ("per_object", "mean_over_objects", "bop19", "detection", "counts"):
         assert cli[key] == ours[key], key
+
+
+def test_a_suffix_names_the_refine_option() -> None:
+    assert split_name("lmo-dense+icp") == ("lmo-dense", "icp")
+    assert split_name("lmo-rgbd+none") == ("lmo-rgbd", "none")
+    assert split_name("lmo-rgbd") == ("lmo-rgbd", None)  # the pipeline's default
+    assert split_name("a+b") == ("a+b", None)
+
+
+@pytest.mark.slow
+def test_the_refined_variant_runs_with_icp(
+    store_and_dataset: tuple[Path, Path], tmp_path: Path
+) -> None:
+    store, data = store_and_dataset
+    names = [PIPELINES[1], PIPELINES[1] + "+icp"]  # the RGB-D pipeline, then refined
+    summary = evaluate(store, data, "test", pipelines=names, reports_dir=tmp_path / "rep")
+    plain, refined = (summary["pipelines"][n]["scores"] for n in names)
+    assert plain["speed"]["stage_median_ms"]["refine"] == 0.0
+    assert refined["speed"]["stage_median_ms"]["refine"] > 0.0
+    assert refined["per_object"][str(OBJECT_ID)]["n_targets"] == 1
 
 
 def test_first_frames_keeps_whole_images() -> None:
