@@ -98,6 +98,25 @@ ARCH_PRETRAINED = {
         "BCE on the true class's mask. Trained on crops of ground-truth visible boxes jittered "
         "by +-15%."
     ),
+    "lmo-dense": (
+        "DenseFusion-style dense pose (Wang et al. 2019; GCMA6D's per-point hypotheses) on "
+        "lmo-nocs's trunk (MobileNetV2 strides 4/8/16 of the 128 px crop, blocks 0-6 frozen, a "
+        "stride-4 map of 32 x 32 cells with 64 channels), initialised from the trained lmo-nocs "
+        "weights. Pixel-wise fusion: each of the 256 depth points of the box (`points`, metres "
+        "minus their centroid) takes the colour feature sampled bilinearly at its crop pixel "
+        "(`points_uv`, the optional input of docs/model-contracts.md), joined with a PointNet "
+        "feature of the point (3 -> 64 -> 128) and a global feature averaged over all points "
+        "(256 -> 512); a per-point MLP (768 -> 256 -> 128) predicts, per class, a rotation "
+        "quaternion, the translation from the point to the object's origin and a confidence, "
+        "times the point's on-object probability. Outputs `rotation [B,8,256,4]`, "
+        "`translation [B,8,256,3]` (m), `confidence [B,8,256]`; the service keeps the most "
+        "confident point's pose (`densepose_mode` best) and refines it with ICP on request "
+        "(`refine=icp`). Loss (DenseFusion's): per on-object point the mean distance of the 9 "
+        "box keypoints under its pose to the true ones (the nearer of the two keypoint sets "
+        "under the object's symmetry), weighted by its confidence, minus 0.015 log(confidence); "
+        "plus BCE on the points' on-object flags. Trained on crops and depth points of "
+        "ground-truth visible boxes jittered by +-15%."
+    ),
 }
 
 ROUNDS = {
@@ -105,14 +124,17 @@ ROUNDS = {
         "round 4 `python -m training.train_detector --arch mobilenetv2 --data training/data/"
         "lmo_v2 --split train_dense --batch 8 --lr 1e-3 --epochs 1000 --max-minutes 75 "
         "--anneal-minutes 74 --threads 1 --resume`; round 5 the same on `--split train_dense "
-        "--split train_photo` with `--lr 5e-4 --max-minutes 35 --anneal-minutes 34`"
+        "--split train_photo` with `--lr 5e-4 --max-minutes 35 --anneal-minutes 34`; round 6 "
+        "the same with `--lr 3e-4 --max-minutes 40 --anneal-minutes 39` (side by side with kp2d "
+        "r6 and dense r1)"
     ),
     "lmo-kp2d": (
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "
         "train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 --max-minutes 95 "
         "--anneal-minutes 94 --threads 1 --resume`; round 5 the same with `--lr 5e-4 "
         "--max-minutes 125 --anneal-minutes 124` (it shared the two cores with pvnet r1 and "
-        "nocs r1)"
+        "nocs r1); round 6 the same with `--lr 4e-4 --max-minutes 140 --anneal-minutes 139` "
+        "(beside detector r6, dense r1 and nocs r2)"
     ),
     "lmo-pvnet": (
         "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
@@ -124,7 +146,14 @@ ROUNDS = {
         "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
-        "`training/weights/lmo-kp2d.fp16.pt`)"
+        "`training/weights/lmo-kp2d.fp16.pt`); round 2 the same with `--lr 5e-4 --max-minutes "
+        "90 --anneal-minutes 89`"
+    ),
+    "lmo-dense": (
+        "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "
+        "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
+        "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
+        "`training/weights/lmo-nocs.fp16.pt`)"
     ),
 }
 
@@ -150,11 +179,12 @@ SOURCES = [
 ]
 
 PIPE = {
-    "lmo-detector": "lmo-rgb, lmo-pvnet, lmo-rgbd and lmo-kp3d",
+    "lmo-detector": "lmo-rgb, lmo-pvnet, lmo-rgbd, lmo-kp3d and lmo-dense",
     "lmo-kp2d": "lmo-rgb (default; PnP)",
     "lmo-kp3d": "lmo-kp3d (Kabsch; lmo-rgbd's model before lmo-nocs)",
     "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
-    "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale)",
+    "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale, then ICP by default)",
+    "lmo-dense": "lmo-dense (RGB-D; the most confident point's pose, ICP on request)",
 }
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}

@@ -296,7 +296,8 @@ class PosePipeline:
         K: np.ndarray,
     ) -> PoseEstimate:
         obj = crop.ctx.obj
-        cuboid = project_points(box_keypoints_mm(sol.box_mm or obj.box_mm), R, t_mm, K)
+        box = obj.cuboid_mm if sol.box_mm is None else box_keypoints_mm(sol.box_mm)
+        cuboid = project_points(box, R, t_mm, K)
         return PoseEstimate(
             object_id=obj.id,
             object_name=obj.name,

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from service.errors import ManifestError
 from service.geometry.normals import estimate_normals
+from service.geometry.transforms import box_keypoints_mm
 from service.store.manifest import ObjectSetManifest, read_manifest
 
 
@@ -35,6 +37,11 @@ class ObjectModel:
     def box_size_mm(self) -> np.ndarray:
         """(3,) float64 side lengths of ``box_mm`` along x, y, z."""
         return np.array([self.box_mm[f"size_{a}"] for a in "xyz"], dtype=np.float64)
+
+    @cached_property
+    def cuboid_mm(self) -> np.ndarray:
+        """(9, 3) float64 the 8 corners and the centre of ``box_mm`` (the drawn cuboid)."""
+        return box_keypoints_mm(self.box_mm)
 
     @property
     def symmetric(self) -> bool:
