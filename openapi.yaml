@@ -1280,6 +1280,9 @@ components:
           title: Needs Depth
         refine:
           type: string
+          enum:
+          - none
+          - icp
           title: Refine
           description: the refinement a request that sets no `refine` gets when it has depth
           default: none

@@ -3,7 +3,7 @@ variant, variants interleaved round by round so that a noisy machine hurts them 
 median throughput and p50 of each variant at each concurrency.
 
     python benchmarks/ab_settings.py --store model_store --inputs examples \
-        --variant base= --variant nospin=onnx.allow_spinning=false \
+        --variant base= --variant spin=onnx.allow_spinning=true \
         --variant t1=onnx.intra_op_threads=1 [--concurrency 1,8] [--rounds 3] [--duration 6]
 
 A variant is ``NAME=key=value[,key=value...]`` with dotted settings keys (empty: the defaults).

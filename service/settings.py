@@ -25,7 +25,7 @@ class OnnxSettings(BaseModel):
     # whether onnxruntime's intra-op threads busy-wait for work between operators (its
     # "session.intra_op.allow_spinning", on by default in onnxruntime); off here: the detector's
     # and the pose model's pools otherwise spin on the cores that the other model, the crops and
-    # the solvers need (c=1 p50 55 vs 88 ms in process, docs/performance.md)
+    # the solvers need (c=1 p50 55 vs 88 ms in process, docs/performance-settings.md)
     allow_spinning: bool = False
     # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
     # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.pipeline.query import PoseOptions
@@ -153,7 +155,7 @@ class PipelineOut(BaseModel):
     description: str
     kind: str
     needs_depth: bool
-    refine: str = Field(
+    refine: Literal["none", "icp"] = Field(
         default="none",
         description="the refinement a request that sets no `refine` gets when it has depth",
     )

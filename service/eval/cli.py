@@ -68,6 +68,12 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
         default=Path("model_store"),
         help="with --pipeline: the model store (default model_store)",
     )
+    p.add_argument(
+        "--refine",
+        choices=["none", "icp"],
+        default=None,
+        help="the requests' refine option (default: the pipeline's own, e.g. icp for lmo-rgbd)",
+    )
     p.add_argument("--api-key", default=None, help="with --url: API key")
     p.add_argument("--timeout", type=float, default=60.0, help="with --url: seconds per request")
     p.add_argument("--no-vsd", action="store_true", help="skip VSD even when depth is present")
@@ -81,9 +87,13 @@ def add_eval_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _estimator(args: argparse.Namespace) -> Any:
     if args.url:
         return http_estimator(
-            args.url, pipeline=args.pipeline, api_key=args.api_key, timeout_s=args.timeout
+            args.url,
+            pipeline=args.pipeline,
+            api_key=args.api_key,
+            timeout_s=args.timeout,
+            refine=args.refine,
         )
-    return inprocess_estimator(args.store, args.pipeline)
+    return inprocess_estimator(args.store, args.pipeline, args.refine)
 
 
 def _score_progress(done: int, total: int) -> None:

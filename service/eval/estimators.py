@@ -87,6 +87,7 @@ def http_estimator(
     timeout_s: float = 60.0,
     retries_503: int = 3,
     transport: httpx.BaseTransport | None = None,
+    refine: str | None = None,
 ) -> EstimatorFn:
     """An estimator that calls a running Sextant service at ``url`` (e.g. http://127.0.0.1:8080).
 
@@ -94,7 +95,8 @@ def http_estimator(
     a pose not solved, ValidationFailed, UnknownPipeline; else by status: InputError for a 4xx,
     Overloaded, InferenceError for a 5xx): the runner counts these as images without estimates.
     A 503 is retried ``retries_503`` times after its Retry-After (at most 2 s). A connection
-    failure raises EstimatorUnavailable, which stops the run.
+    failure raises EstimatorUnavailable, which stops the run. ``refine``: the request option
+    (None: the pipeline's default).
     """
     client = SextantClient(
         url.rstrip("/"), api_key=api_key, timeout_s=timeout_s, transport=transport
@@ -104,7 +106,7 @@ def http_estimator(
         attempt = 0
         while True:
             try:
-                return client.estimate(rgb, depth, camera=camera, pipeline=pipeline)
+                return client.estimate(rgb, depth, camera=camera, pipeline=pipeline, refine=refine)
             except httpx.TransportError as exc:
                 raise EstimatorUnavailable(f"cannot reach {url}: {exc}") from exc
             except ValueError as exc:  # a 2xx body that is not a pose response
@@ -123,12 +125,15 @@ def http_estimator(
     return estimate
 
 
-def inprocess_estimator(store_dir: str | Path, pipeline_name: str | None) -> EstimatorFn:
-    """The pipeline run in this process on the model store ``store_dir``."""
+def inprocess_estimator(
+    store_dir: str | Path, pipeline_name: str | None, refine: str | None = None
+) -> EstimatorFn:
+    """The pipeline run in this process on the model store ``store_dir``; ``refine``: the
+    request option (None: the pipeline's default)."""
     runner = InProcessPipeline(store_dir, pipeline_name)
 
     def estimate(rgb: bytes, depth: bytes | None, camera: dict[str, float]) -> list[Estimate]:
-        result, decode_ms = runner.estimate_bytes(rgb, depth, camera)
+        result, decode_ms = runner.estimate_bytes(rgb, depth, camera, refine=refine)
         return _estimates(result.poses, {**result.timings_ms, "decode": decode_ms})
 
     return estimate

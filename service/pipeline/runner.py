@@ -277,8 +277,11 @@ class PosePipeline:
             confidence = crop.score * sol.confidence
             if confidence < q.min_confidence:
                 continue
+            t2 = time.perf_counter()  # the pose record is part of the solve stage's time
             pose = self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K)
-            if not _finite(pose):  # part of the box behind the camera, or a solver's NaN
+            finite = _finite(pose)
+            solve_s += time.perf_counter() - t2
+            if not finite:  # part of the box behind the camera, or a solver's NaN
                 log.debug("dropped a non-finite pose of object %d", crop.object_id)
                 continue
             poses.append(pose)

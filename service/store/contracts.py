@@ -82,6 +82,15 @@ def _check_sizes(m: ModelManifest, contract: Contract, path: str) -> None:
             path=path,
             field="preprocess.num_points",
         )
+    n = m.preprocess.num_points
+    for name, per_point in (("points", 3), ("points_uv", 2)):
+        spec = m.input(name)
+        if spec is not None and (spec.shape[1] not in (-1, n) or spec.shape[2] != per_point):
+            raise ManifestError(
+                f"input {name!r} must be [B,{n},{per_point}] (preprocess.num_points = {n})",
+                path=path,
+                field=f"inputs.{name}.shape",
+            )
     if m.role == "pose" and m.preprocess.input_size[0] != m.preprocess.input_size[1]:
         raise ManifestError(
             "pose models take square crops: input_size must be [S, S]",

@@ -141,6 +141,17 @@ def _check_pipeline(
                     path=str(path),
                     field="pose_model",
                 )
+    if p.refine == "icp":  # a default every request gets: each object must be refinable
+        for oid in pose.classes:
+            o = objects[oid]
+            if o.pts_obj_mm is None or o.scale_axis is not None:
+                why = "no surface points" if o.pts_obj_mm is None else "a category-level size"
+                raise ManifestError(
+                    f"refine 'icp' needs each object's surface points at its true size; "
+                    f"object {oid} ({o.name}) has {why}",
+                    path=str(path),
+                    field="refine",
+                )
 
 
 def load_store(

@@ -40,8 +40,11 @@ class ObjectModel:
 
     @cached_property
     def cuboid_mm(self) -> np.ndarray:
-        """(9, 3) float64 the 8 corners and the centre of ``box_mm`` (the drawn cuboid)."""
-        return box_keypoints_mm(self.box_mm)
+        """(9, 3) float64 the 8 corners and the centre of ``box_mm`` (the drawn cuboid);
+        read-only, shared by every pose of the object."""
+        kp = box_keypoints_mm(self.box_mm)
+        kp.setflags(write=False)
+        return kp
 
     @property
     def symmetric(self) -> bool:

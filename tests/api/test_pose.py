@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import base64
 import json
+import shutil
 
 import cv2
 import httpx
 import numpy as np
 import pytest
 
+from service.api.app import create_app
 from service.testing.stores import KINDS, Scenario, object_depth_png
+from tests.conftest import make_settings, running_client
 
 ROT_TOL_DEG = 0.5
 T_TOL_MM = 1.0
@@ -109,6 +112,33 @@ async def test_icp_refinement_keeps_a_correct_pose(
     t_mm = np.array(pose["translation_m"]) * 1000.0
     assert rotation_error_deg(R, scenario.R_cam_from_obj) < 1.0
     assert np.linalg.norm(t_mm - scenario.t_cam_from_obj_mm) < 2.0
+
+
+async def test_a_pipeline_that_refines_by_default(scenario: Scenario, tmp_path) -> None:
+    """A pipeline with ``refine: icp``: a request that sets no refine and sends depth is
+    refined, ``refine=none`` is not, one without depth is answered unrefined, and
+    GET /v1/models shows the default."""
+    store = tmp_path / "store"
+    shutil.copytree(scenario.store, store)
+    path = store / "pipelines/test-keypoints2d.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "refine": "icp"}))
+    async with running_client(create_app(make_settings(store))) as c:
+        models = (await c.get("/v1/models")).json()["pipelines"]
+        assert {p["name"]: p["refine"] for p in models}["test-keypoints2d"] == "icp"
+        assert {p["refine"] for p in models if p["name"] != "test-keypoints2d"} == {"none"}
+        refined = {}
+        for said in (None, "none"):
+            fields = {"pipeline": "test-keypoints2d"} | ({"refine": said} if said else {})
+            req = multipart(scenario, depth=False, **fields)
+            req["files"]["depth"] = ("depth.png", object_depth_png(), "image/png")
+            r = await c.post("/v1/pose", **req)
+            assert r.status_code == 200, r.text
+            refined[said] = r.json()["poses"][0]["solver"]["refined"]
+        assert refined == {None: True, "none": False}
+        r = await c.post(
+            "/v1/pose", **multipart(scenario, depth=False, pipeline="test-keypoints2d")
+        )
+        assert r.status_code == 200 and r.json()["poses"][0]["solver"]["refined"] is False
 
 
 async def test_object_filter_and_min_confidence(

@@ -157,6 +157,19 @@ def test_http_estimator_posts_multipart_and_converts_to_mm() -> None:
     assert 'name="pipeline"' in body and '"fx": 1.0' in body
 
 
+def test_http_estimator_sends_the_refine_option_only_when_given() -> None:
+    seen: list[httpx.Request] = []
+    png = b"\x89PNG\r\n\x1a\nxx"
+    camera = {"fx": 1.0, "fy": 1.0, "cx": 0.5, "cy": 0.5}
+    http_estimator("http://sextant.test/", transport=_pose_server(seen))(png, png, camera)
+    http_estimator("http://sextant.test/", transport=_pose_server(seen), refine="none")(
+        png, png, camera
+    )
+    unset, said = (r.content.decode("latin-1") for r in seen)
+    assert 'name="refine"' not in unset  # the pipeline's default
+    assert 'name="refine"\r\n\r\nnone' in said
+
+
 def test_http_estimator_sends_npy_depth_as_npy() -> None:
     seen: list[httpx.Request] = []
     est = http_estimator("http://sextant.test", transport=_pose_server(seen))

@@ -59,3 +59,25 @@ def test_points_uv_does_not_stand_in_for_points(scenario: Scenario) -> None:
     m["inputs"] = [t for t in m["inputs"] if t["name"] != "points"]
     with pytest.raises(ManifestError, match="needs an input 'points'"):
         check_contract(ModelManifest.model_validate(m), path="m.json")
+
+
+@pytest.mark.parametrize(
+    "shape", [[-1, NUM_POINTS + 1, 2], [-1, NUM_POINTS, 3], [-1, -1, 2]], ids=["n", "axis", "dyn"]
+)
+def test_points_uv_must_have_num_points_rows_of_two(scenario: Scenario, shape: list[int]) -> None:
+    manifest = _manifest(scenario, "densepose", dict(UV, shape=shape))
+    if shape[1] == -1:  # a dynamic point axis is allowed; num_points fixes it at run time
+        check_contract(manifest, path="m.json")
+        return
+    with pytest.raises(ManifestError) as info:
+        check_contract(manifest, path="m.json")
+    assert info.value.field == "inputs.points_uv.shape"
+    assert f"[B,{NUM_POINTS},2]" in info.value.detail
+
+
+def test_points_must_have_num_points_rows_of_three(scenario: Scenario) -> None:
+    m = _manifest(scenario, "keypoints3d").model_dump()
+    m["preprocess"]["num_points"] = NUM_POINTS * 2
+    with pytest.raises(ManifestError) as info:
+        check_contract(ModelManifest.model_validate(m), path="m.json")
+    assert info.value.field == "inputs.points.shape"

@@ -132,3 +132,16 @@ def test_two_default_pipelines(store_copy: Path) -> None:
 def test_missing_store_folder(tmp_path: Path) -> None:
     with pytest.raises(StoreError, match="not found"):
         load_store(tmp_path / "nope", FACTORY)
+
+
+def test_a_pipeline_refining_by_default_needs_each_objects_points(store_copy: Path) -> None:
+    pipe = store_copy / "pipelines/test-keypoints3d.json"
+    edit(pipe, lambda d: d.update(refine="icp"))
+    assert load_store(store_copy, FACTORY).pipelines["test-keypoints3d"].refine == "icp"
+    edit(store_copy / "objects/test/objects.json", lambda d: d["objects"][0].pop("points"))
+    with pytest.raises(ManifestError) as info:
+        load_store(store_copy, FACTORY)
+    assert info.value.field == "refine" and "surface points" in info.value.detail
+    edit(pipe, lambda d: d.update(refine="magic"))
+    with pytest.raises(ManifestError, match="refine"):
+        load_store(store_copy, FACTORY)
