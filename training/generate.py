@@ -1,13 +1,17 @@
 """Synthetic RGB-D frames of the eight LM-O objects in BOP format.
 
     python -m training.generate --out DIR --split train --frames N --seed S [--workers W]
-                                [--lmo-dir DIR]
+                                [--shading phong|pbr] [--lmo-dir DIR]
 
 Each frame f is generated from its own random stream ``default_rng([seed, f])`` so the output
 is deterministic by seed whatever the number of workers. Frames are grouped into scenes of
 ``--frames-per-scene`` images (each frame is a new random layout; the scene folder is only a
 BOP container). ``DIR/models_eval`` gets a copy of the LM-O evaluation models, so ``DIR`` is a
 complete BOP dataset (``sextant eval --dataset DIR --split S`` scores it).
+
+``--shading pbr`` renders the same layouts (poses, masks, sensor draws) physically based: its
+materials, lights and environment come from a second stream spawned off the frame's, so the
+frame's own stream, and every phong split, stays as it was.
 """
 
 from __future__ import annotations
@@ -24,10 +28,10 @@ import numpy as np
 from training import scene as sc
 from training.bop_write import Annotation, SceneWriter, copy_models
 from training.lmo import OBJ_IDS, add_lmo_dir_arg, camera_K, load_camera, load_mesh, models_info
-from training.photos import photo_background, photo_texture
-from training.render import Draw, Light, Renderer
+from training.photos import load_pool, photo_background, photo_texture, random_crop
+from training.render import Draw, Light, PbrLight, Renderer
 from training.sensor import kinect_depth, rgb_artefacts
-from training.textures import random_background, random_texture
+from training.textures import gradient_sky, random_background, random_texture, wrap_blur
 
 WIDTH, HEIGHT = 640, 480
 N_DISTRACTOR_MESHES = 12
@@ -39,20 +43,32 @@ CLUTTER = {"sparse": ((0.15, 0.35), 0.8, 0.15), "dense": ((0.1, 0.3), 0.6, 0.3)}
 PHOTOS = ("none", "train", "shift")
 PHOTO_SHARE = 0.6
 DISTRACTOR_SEEDS = {"none": 12345, "train": 12345, "shift": 777}
+# --shading: phong (the shipped models' data) or pbr (Cook-Torrance, image-based light, shadows)
+SHADINGS = ("phong", "pbr")
+ENV_WH = (64, 32)  # the pbr environment map (equirectangular)
+# light tints: warm (about 3000 K) .. white .. cool (about 8000 K)
+WARM, COOL = np.array([1.0, 0.8, 0.6]), np.array([0.75, 0.85, 1.0])
 
 
 class FrameGenerator:
     """Owns one GL context with the LM-O meshes, a table and distractor primitives."""
 
     def __init__(
-        self, clutter: str = "dense", lmo_dir: str | Path | None = None, photos: str = "none"
+        self,
+        clutter: str = "dense",
+        lmo_dir: str | Path | None = None,
+        photos: str = "none",
+        shading: str = "phong",
     ) -> None:
         if clutter not in CLUTTER:
             raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
         if photos not in PHOTOS:
             raise ValueError(f"photos must be one of {PHOTOS}, got {photos!r}")
+        if shading not in SHADINGS:
+            raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
         self.spread_range, self.packing, self.p_float = CLUTTER[clutter]
         self.photos = photos
+        self.shading = shading
         cam = load_camera(lmo_dir)
         self.K = camera_K(cam)
         self.r = Renderer(WIDTH, HEIGHT, self.K)
@@ -76,7 +92,8 @@ class FrameGenerator:
             np.ones((4, 3)),
             uvs,
         )
-        # distractor primitives of unit-ish size (scaled per draw via Draw.scale = 1)
+        # distractor primitives 3-16 cm across, uploaded in mm like the objects (drawn at the
+        # default scale, mm -> m)
         drng = np.random.default_rng(DISTRACTOR_SEEDS[photos])
         self.distractors: list[tuple[str, np.ndarray]] = []
         for i in range(N_DISTRACTOR_MESHES):
@@ -154,7 +171,6 @@ class FrameGenerator:
                     cam.R_cam_from_world @ t_w + cam.t_cam_from_world_m,
                     100 + j,
                     color_gain=col,
-                    scale=1.0,
                 )
             )
         light_dir_world = np.array([*rng.normal(0, 0.6, size=2), -1.0])
@@ -165,6 +181,9 @@ class FrameGenerator:
             specular=rng.uniform(0.0, 0.6),
             shininess=rng.uniform(4, 64),
         )
+        if self.shading == "pbr":
+            # its own stream: spawning leaves rng's draws (and the rest of the frame) as they are
+            light = self._pbr(rng.spawn(1)[0], draws, cam, light_dir_world)
         rgb, depth_m, inst = self.r.render(draws, light)
         bg = self._background(rng)
         empty = inst == 0
@@ -179,6 +198,43 @@ class FrameGenerator:
             visib = inst == k + 1
             objs.append(Annotation(o, R_c, t_c * 1000.0, mask_full=full, mask_visib=visib))
         return {"rgb": rgb, "depth_mm": depth_mm, "objects": objs}
+
+    def _pbr(
+        self,
+        prng: np.random.Generator,
+        draws: list[Draw],
+        cam: sc.Camera,
+        key_dir_world: np.ndarray,
+    ) -> PbrLight:
+        """Materials of the draws (set in place) and the lights of a pbr frame: the key light
+        from phong's light direction, a fill light from about the other side, an environment."""
+        for d in draws:
+            d.roughness, d.metallic = _material(prng, d.inst_id)
+            d.casts_shadow = d.inst_id != 0  # the table only receives
+        fill_xy = -key_dir_world[:2] + prng.normal(0, 0.5, size=2)
+        fill_dir_world = np.array([*fill_xy, -prng.uniform(0.2, 1.0)])
+        yaw = sc.rot_z(prng.uniform(0, 2 * np.pi))
+        return PbrLight(
+            key_dir_cam=cam.R_cam_from_world @ key_dir_world,
+            key_color=tuple(_tint(prng)),
+            key_intensity=prng.uniform(0.8, 2.2),
+            fill_dir_cam=cam.R_cam_from_world @ fill_dir_world,
+            fill_color=tuple(_tint(prng)),
+            fill_intensity=prng.uniform(0.05, 0.5),
+            env_rgb=self._environment(prng),
+            env_intensity=prng.uniform(0.4, 1.3),
+            env_from_cam=yaw @ cam.R_cam_from_world.T,
+        )
+
+    def _environment(self, prng: np.random.Generator) -> np.ndarray:
+        """An equirectangular environment (uint8, ENV_WH): a blurred crop of a photo of the
+        split's pool, mirrored into a seamless panorama (row 0 up); a gradient sky without."""
+        photos = load_pool(self.photos) if self.photos != "none" else ()
+        if not photos:
+            return gradient_sky(prng, *ENV_WH)
+        w, h = ENV_WH
+        half = random_crop(prng, photos[int(prng.integers(len(photos)))], (w // 2, h), 0.5)
+        return wrap_blur(np.hstack([half, half[:, ::-1]]), prng.uniform(0.7, 2.0))
 
     def _use_photo(self, rng: np.random.Generator) -> bool:
         # no draw at all without photos, so those splits stay as they were
@@ -195,12 +251,31 @@ class FrameGenerator:
         return bg if bg is not None else random_background(rng, WIDTH, HEIGHT)
 
 
-def _scene_worker(args: tuple[str, str, int, int, int, int, str, str | None, str]) -> int:
-    out, split, seed, scene_id, first, count, clutter, lmo_dir, photos = args
+def _tint(rng: np.random.Generator) -> np.ndarray:
+    """A random light colour between warm and cool (brightest channel 1)."""
+    t = rng.uniform(-1, 1)
+    c = 1 + abs(t) * ((WARM if t < 0 else COOL) - 1)
+    return c / c.max()
+
+
+def _material(rng: np.random.Generator, inst_id: int) -> tuple[float, float]:
+    """(roughness, metallic) of a draw: the table (id 0), an LM-O object (mostly dielectric) or
+    a distractor (ids from 100: anything from a mirror to chalk, a third of them metal)."""
+    if inst_id == 0:
+        return rng.uniform(0.25, 0.95), 0.0
+    if inst_id < 100:
+        return rng.uniform(0.3, 0.9), rng.uniform(0.0, 0.2)
+    metal = rng.uniform() < 0.33
+    return rng.uniform(0.05, 1.0), rng.uniform(0.6, 1.0) if metal else rng.uniform(0.0, 0.2)
+
+
+def _scene_worker(args: tuple[str, str, int, int, int, int, str, str | None, str, str]) -> int:
+    out, split, seed, scene_id, first, count, clutter, lmo_dir, photos, shading = args
     os.environ.setdefault("LP_NUM_THREADS", "1")
-    gen = _WORKER.get((clutter, lmo_dir, photos))
+    key = (clutter, lmo_dir, photos, shading)
+    gen = _WORKER.get(key)
     if gen is None:
-        gen = _WORKER[(clutter, lmo_dir, photos)] = FrameGenerator(clutter, lmo_dir, photos)
+        gen = _WORKER[key] = FrameGenerator(clutter, lmo_dir, photos, shading)
     writer = SceneWriter(Path(out) / split / f"{scene_id:06d}")
     for im_id in range(count):
         rng = np.random.default_rng([seed, first + im_id])
@@ -211,7 +286,7 @@ def _scene_worker(args: tuple[str, str, int, int, int, int, str, str | None, str
     return count
 
 
-_WORKER: dict[tuple[str, str | None, str], FrameGenerator] = {}
+_WORKER: dict[tuple[str, str | None, str, str], FrameGenerator] = {}
 
 
 def generate(
@@ -224,12 +299,16 @@ def generate(
     clutter: str = "dense",
     lmo_dir: str | Path | None = None,
     photos: str = "none",
+    shading: str = "phong",
 ) -> None:
     """Write ``frames`` frames to ``out/split`` (BOP layout) and the evaluation models to
     ``out/models_eval``, printing progress to stderr. ``lmo_dir``: see ``training.lmo``;
-    ``photos``: see ``PHOTOS``. Scenes an earlier run finished are kept (resumable)."""
+    ``photos``: see ``PHOTOS``; ``shading``: see ``SHADINGS``. Scenes an earlier run finished
+    are kept (resumable)."""
     if clutter not in CLUTTER:
         raise ValueError(f"clutter must be one of {sorted(CLUTTER)}, got {clutter!r}")
+    if shading not in SHADINGS:
+        raise ValueError(f"shading must be one of {SHADINGS}, got {shading!r}")
     copy_models(out, lmo_dir)
     root = None if lmo_dir is None else str(lmo_dir)
     jobs = []
@@ -249,6 +328,7 @@ def generate(
                 clutter,
                 root,
                 photos,
+                shading,
             )
         )
     t0 = time.time()
@@ -294,6 +374,15 @@ def main(argv: list[str] | None = None) -> None:
         f"{PHOTO_SHARE * 100:.0f}%% of the frames from the training pool, shift = the "
         "held-out pool only (and other distractor shapes): the domain-shift split",
     )
+    ap.add_argument(
+        "--shading",
+        choices=SHADINGS,
+        default="phong",
+        help="phong: the Blinn-Phong renders the shipped models were trained on; pbr: "
+        "Cook-Torrance (GGX) materials, key and fill lights with key-light shadows, ambient "
+        "from an environment photo of the --photos pool (a gradient sky with none); the same "
+        "layouts as phong for the same seed",
+    )
     add_lmo_dir_arg(ap, " (camera.json, models/, models_eval/)")
     a = ap.parse_args(argv)
     generate(
@@ -306,6 +395,7 @@ def main(argv: list[str] | None = None) -> None:
         a.clutter,
         a.lmo_dir,
         a.photos,
+        a.shading,
     )
 
 

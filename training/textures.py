@@ -68,3 +68,32 @@ def random_background(rng: np.random.Generator, width: int, height: int) -> np.n
             )
     img = cv2.resize(img, (width, height), interpolation=cv2.INTER_LINEAR)
     return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def wrap_blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur of an equirectangular image: wrapping around in x, clamped in y."""
+    pad = int(np.ceil(3 * sigma))
+    padded = np.pad(img.astype(np.float32), ((pad, pad), (pad, pad), (0, 0)), mode="wrap")
+    padded[:pad] = padded[pad]
+    padded[-pad:] = padded[-pad - 1]
+    out = cv2.GaussianBlur(padded, (0, 0), sigma)[pad:-pad, pad:-pad]
+    return np.clip(out, 0, 255).astype(img.dtype)
+
+
+def gradient_sky(rng: np.random.Generator, width: int = 64, height: int = 32) -> np.ndarray:
+    """A procedural equirectangular environment, uint8 [height,width,3] (row 0 up): a zenith ->
+    horizon -> ground gradient with a few soft bright patches (lamps, windows)."""
+    zenith, horizon = _color(rng), _color(rng)
+    horizon = 0.5 * horizon + 0.5 * rng.uniform(150, 255)  # paler towards the horizon
+    ground = _color(rng) * rng.uniform(0.2, 0.6)
+    v = (np.arange(height, dtype=np.float32) + 0.5) / height  # 0 up .. 1 down
+    t_sky = np.clip(v / 0.5, 0, 1)[:, None] ** rng.uniform(0.5, 2.0)
+    sky = zenith * (1 - t_sky) + horizon * t_sky
+    t_gnd = np.clip((v - 0.5) / 0.5, 0, 1)[:, None] ** 0.5
+    col = np.where((v < 0.5)[:, None], sky, horizon * (1 - t_gnd) + ground * t_gnd)
+    img = np.repeat(col[:, None, :], width, axis=1).astype(np.float32)
+    for _ in range(int(rng.integers(0, 4))):
+        c = (int(rng.integers(0, width)), int(rng.integers(1, height // 2)))
+        axes = (int(rng.integers(1, width // 8 + 2)), int(rng.integers(1, height // 8 + 2)))
+        cv2.ellipse(img, c, axes, 0, 0, 360, rng.uniform(200, 255, size=3).tolist(), -1)
+    return wrap_blur(np.clip(img, 0, 255).astype(np.uint8), 1.5)

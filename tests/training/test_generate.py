@@ -1,4 +1,5 @@
-"""A tiny deterministic generation writes well-formed BOP files (training/generate.py)."""
+"""A tiny deterministic generation writes well-formed BOP files, in both shadings
+(training/generate.py)."""
 
 from __future__ import annotations
 
@@ -80,3 +81,76 @@ def test_the_service_reads_it_as_a_bop_dataset(generated, lmo_dir: Path) -> None
         assert all(ds.mask_visib_path(0, im_id, k).exists() for k in range(len(gts)))
         depth = ds.depth_mm(0, im_id)
         assert depth is not None and depth.shape == (480, 640)
+
+
+def _files(split: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(split)): p.read_bytes() for p in split.rglob("*") if p.is_file()}
+
+
+def test_phong_is_the_default_shading(generated, tmp_path, lmo_dir: Path) -> None:
+    from training.generate import generate
+
+    generate(tmp_path, "train", frames=2, seed=7, lmo_dir=lmo_dir, shading="phong")
+    assert _files(tmp_path / "train") == _files(generated)  # every file, byte for byte
+
+
+def test_pbr_renders_the_same_layouts_as_a_valid_split(generated, tmp_path, lmo_dir) -> None:
+    from training.generate import generate
+
+    generate(tmp_path, "train", frames=2, seed=7, lmo_dir=lmo_dir, shading="pbr")
+    split = tmp_path / "train"
+    ds = open_dataset(tmp_path, "train")
+    assert ds.scene_ids == [0] and ds.image_ids(0) == [0, 1]
+    phong, pbr = _files(generated), _files(split)
+    assert sorted(phong) == sorted(pbr)
+    # the frame's own random stream is untouched: same poses and masks, other colours
+    assert pbr["000000/scene_gt.json"] == phong["000000/scene_gt.json"]
+    assert all(pbr[k] == phong[k] for k in phong if k.startswith("000000/mask_visib/"))
+    for im in (0, 1):
+        a = cv2.imread(str(generated / f"000000/rgb/{im:06d}.jpg")).astype(int)
+        b = cv2.imread(str(split / f"000000/rgb/{im:06d}.jpg")).astype(int)
+        assert b.shape == (480, 640, 3) and 10 < b.mean() < 245
+        assert np.abs(a - b).mean() > 2
+        assert ds.depth_mm(0, im) is not None and ds.gt(0, im)
+
+
+def test_shading_is_checked(tmp_path, lmo_dir: Path) -> None:
+    from training.generate import generate
+
+    with pytest.raises(ValueError, match="shading"):
+        generate(tmp_path, "train", frames=1, seed=0, lmo_dir=lmo_dir, shading="raytraced")
+
+
+def test_gradient_sky_is_a_seamless_panorama() -> None:
+    from training.textures import gradient_sky
+
+    sky = gradient_sky(np.random.default_rng(3), 64, 32)
+    assert sky.shape == (32, 64, 3) and sky.dtype == np.uint8
+    # blurred around the seam: the two edge columns differ no more than neighbouring ones
+    seam = np.abs(sky[:, 0].astype(int) - sky[:, -1]).max()
+    assert seam <= np.abs(np.diff(sky.astype(int), axis=1)).max() + 1
+
+
+def test_distractors_are_drawn_at_their_size(egl_renderer_factory, lmo_dir: Path) -> None:
+    """The distractor primitives (3-16 cm) show in the frames and occlude like objects: over a
+    few dense frames some pixels carry a distractor's id (100 + j) at the objects' distance."""
+    from training.generate import FrameGenerator
+
+    egl_renderer_factory(8, 8, camera_K(load_camera(lmo_dir)))  # skip early without EGL
+    gen = FrameGenerator("dense", lmo_dir=lmo_dir)
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
+    render = gen.r.render
+
+    def spy(draws, light, **kw):  # type: ignore[no-untyped-def]
+        out = render(draws, light, **kw)
+        if len(draws) > 1 and kw.get("need_color", True):
+            seen.append((out[2], out[1]))
+        return out
+
+    gen.r.render = spy  # type: ignore[method-assign]
+    for i in range(4):
+        gen.make(np.random.default_rng([3, i]))
+    ids = np.concatenate([inst[inst >= 100] for inst, _ in seen])
+    assert ids.size > 500, "no distractor pixels in 4 dense frames"
+    depths = np.concatenate([d[inst >= 100] for inst, d in seen])
+    assert 0.2 < float(np.median(depths)) < 2.5  # metres, like the objects
