@@ -21,6 +21,16 @@ import numpy as np
 
 from service.eval.ply import PlyMesh
 
+# what every fragment program reads from the vertex shader and writes (colour; depth and id)
+_FRAG_IO = """
+in vec3 v_pos;
+in vec3 v_normal;
+in vec3 v_color;
+in vec2 v_uv;
+layout(location = 0) out vec4 f_color;
+layout(location = 1) out vec2 f_info;
+"""
+
 _VERT = """
 #version 330
 uniform mat4 P;
@@ -43,7 +53,8 @@ void main() {
 }
 """
 
-_FRAG = """
+_FRAG = (
+    """
 #version 330
 uniform vec3 light_dir;
 uniform vec3 light_color;
@@ -55,12 +66,9 @@ uniform vec3 color_offset;
 uniform float tex_mix;
 uniform float inst_id;
 uniform sampler2D tex;
-in vec3 v_pos;
-in vec3 v_normal;
-in vec3 v_color;
-in vec2 v_uv;
-layout(location = 0) out vec4 f_color;
-layout(location = 1) out vec2 f_info;
+"""
+    + _FRAG_IO
+    + """
 void main() {
     vec3 n = normalize(v_normal);
     vec3 view = normalize(-v_pos);
@@ -74,13 +82,15 @@ void main() {
     f_info = vec2(v_pos.z, inst_id);
 }
 """
+)
 
 # shading="pbr": Cook-Torrance (GGX distribution, Smith-Schlick-GGX geometry, Schlick Fresnel)
 # for a key and a fill light, image-based ambient from an equirectangular environment (diffuse:
 # its cosine-convolved irradiance along the normal; specular: its mip chain along the reflection
 # vector, the level growing with roughness, weighted by a split-sum Fresnel approximation) and a
 # PCF-filtered shadow map of the key light. Linear space inside, sRGB written.
-_FRAG_PBR = """
+_FRAG_PBR = (
+    """
 #version 330
 const float PI = 3.14159265;
 uniform vec3 key_dir;
@@ -105,12 +115,9 @@ uniform sampler2D tex;
 uniform sampler2D env_spec;
 uniform sampler2D env_diff;
 uniform sampler2DShadow shadow_map;
-in vec3 v_pos;
-in vec3 v_normal;
-in vec3 v_color;
-in vec2 v_uv;
-layout(location = 0) out vec4 f_color;
-layout(location = 1) out vec2 f_info;
+"""
+    + _FRAG_IO
+    + """
 
 vec3 to_linear(vec3 c) {
     c = clamp(c, 0.0, 1.0);
@@ -195,6 +202,7 @@ void main() {
     f_info = vec2(v_pos.z, inst_id);
 }
 """
+)
 
 # depth-only pass from the key light (orthographic), for the PBR mode's shadow map
 _VERT_SHADOW = """
