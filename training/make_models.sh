@@ -13,6 +13,8 @@
 #   test_dense    300 frames, as train_dense (seed 11)        -- the in-distribution test split
 #   test_shift    300 frames, held-out photos only and other distractor shapes (seed 21)
 #                                                             -- the domain-shift test split
+# (the lmo_v2 splits of the shipped models were made before the distractor fix: they show no
+# distractors; splits generated now do, so the same seeds give other frames: training/README.md)
 # Rounds (each a wall-time budget with a cosine learning rate over it; one torch thread each):
 #   detector r4   train_dense, lr 1e-3, 75 min    (pretrained MobileNetV2, 384x512 input)
 #   detector r5   train_dense + train_photo, lr 5e-4, 35 min
