@@ -43,8 +43,11 @@ TRAINED_LATER = {
     "lmo-kp3d": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
     "+ Kabsch (lmo-rgbd's model before lmo-nocs)",
     "lmo-dense": "LM-O objects from RGB-D, DenseFusion-style: detector + a pose per depth point "
-    "from colour and geometry features, the most confident kept (refine=icp to refine it)",
+    "from colour and geometry features, the most confident kept, refined by ICP on the depth",
 }
+# pipelines that refine with ICP unless the request says refine=none (on the domain-shift split,
+# 150 frames: lmo-dense 61.2 -> 76.7% ADD(-S) with ICP; python -m training.evaluate)
+REFINE_ICP = {"lmo-dense"}
 POSE_KINDS = {
     "lmo-kp2d": "keypoints2d",
     "lmo-kp3d": "keypoints3d",
@@ -139,6 +142,7 @@ def write_pipelines(store: Path) -> None:
                     "detector": "lmo-detector",
                     "pose_model": name,
                     "object_set": "lmo",
+                    "refine": "icp" if name in REFINE_ICP else "none",
                     "solver": SOLVER,
                 }
             )

@@ -45,7 +45,7 @@ PIPELINES = (
     "lmo-rgbd+none",
     "lmo-kp3d",
     "lmo-dense",
-    "lmo-dense+icp",
+    "lmo-dense+none",
 )
 # "<pipeline>+icp" / "<pipeline>+none": the pipeline with the request option refine=icp (ICP of
 # the object's points onto the depth points of its box) / refine=none; a plain name leaves

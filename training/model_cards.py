@@ -110,8 +110,9 @@ ARCH_PRETRAINED = {
         "quaternion, the translation from the point to the object's origin and a confidence, "
         "times the point's on-object probability. Outputs `rotation [B,8,256,4]`, "
         "`translation [B,8,256,3]` (m), `confidence [B,8,256]`; the service keeps the most "
-        "confident point's pose (`densepose_mode` best) and refines it with ICP on request "
-        "(`refine=icp`). Loss (DenseFusion's): per on-object point the mean distance of the 9 "
+        "confident point's pose (`densepose_mode` best) and refines it with ICP (the pipeline's "
+        "default; `refine=none` turns it off). Loss (DenseFusion's): per on-object point the "
+        "mean distance of the 9 "
         "box keypoints under its pose to the true ones (the nearer of the two keypoint sets "
         "under the object's symmetry), weighted by its confidence, minus 0.015 log(confidence); "
         "plus BCE on the points' on-object flags. Trained on crops and depth points of "
@@ -184,7 +185,7 @@ PIPE = {
     "lmo-kp3d": "lmo-kp3d (Kabsch; lmo-rgbd's model before lmo-nocs)",
     "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
     "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale, then ICP by default)",
-    "lmo-dense": "lmo-dense (RGB-D; the most confident point's pose, ICP on request)",
+    "lmo-dense": "lmo-dense (RGB-D; the most confident point's pose, then ICP by default)",
 }
 
 R1_EPOCHS = {"lmo-detector": 14, "lmo-kp2d": 9, "lmo-kp3d": 8}

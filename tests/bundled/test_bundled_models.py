@@ -26,13 +26,26 @@ EXAMPLES = ROOT / "examples"
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
-# diameter (no pose: infinite). As shipped they get 3/20, median 0.49 d (lmo-rgb: pretrained
-# detector and kp2d, round 5), 1/20, 1.25 d (lmo-pvnet, round 1), 14/20, 0.05 d (lmo-rgbd:
-# lmo-nocs, round 1) and 9/20, 0.11 d (lmo-kp3d); the bars leave one instance of slack (none
-# where that would leave no bar) and ~25% on the median for other CPUs' floating point. Four
-# frames are a small sample: the 150-frame test splits in the model cards are the figures.
-MIN_FOUND = {"lmo-rgb": 0.10, "lmo-pvnet": 0.05, "lmo-rgbd": 0.65, "lmo-kp3d": 0.40}
-MAX_MEDIAN = {"lmo-rgb": 0.6, "lmo-pvnet": 1.6, "lmo-rgbd": 0.07, "lmo-kp3d": 0.15}
+# diameter (no pose: infinite). As shipped (detector round 6) they get 3/20, median 0.54 d
+# (lmo-rgb: kp2d round 6), 1/20, 0.93 d (lmo-pvnet, round 1), 15/20, 0.013 d (lmo-rgbd: lmo-nocs
+# round 2 + ICP), 8/20, 0.18 d (lmo-kp3d) and 15/20, 0.018 d (lmo-dense round 1 + ICP); the bars
+# leave one instance of slack (none where that would leave no bar) and ~25% on the median for
+# other CPUs' floating point. Four frames are a small sample: the 150-frame test splits in the
+# model cards are the figures.
+MIN_FOUND = {
+    "lmo-rgb": 0.10,
+    "lmo-pvnet": 0.05,
+    "lmo-rgbd": 0.70,
+    "lmo-kp3d": 0.35,
+    "lmo-dense": 0.70,
+}
+MAX_MEDIAN = {
+    "lmo-rgb": 0.68,
+    "lmo-pvnet": 1.2,
+    "lmo-rgbd": 0.02,
+    "lmo-kp3d": 0.23,
+    "lmo-dense": 0.025,
+}
 
 
 def frames() -> list[tuple[str, dict]]:
@@ -45,7 +58,7 @@ def test_the_bundled_store_loads_with_every_lmo_pipeline() -> None:
     assert store.default_pipeline == "lmo-rgb"
     assert set(MIN_FOUND) <= set(store.pipelines)
     kinds = {"lmo-kp2d": "keypoints2d", "lmo-kp3d": "keypoints3d", "lmo-pvnet": "vectorfield"}
-    for name, kind in {**kinds, "lmo-nocs": "nocs"}.items():
+    for name, kind in {**kinds, "lmo-nocs": "nocs", "lmo-dense": "densepose"}.items():
         assert store.models[name].manifest.kind == kind
     objects = store.object_sets["lmo"].objects
     assert sorted(objects) == [1, 5, 6, 8, 9, 10, 11, 12]

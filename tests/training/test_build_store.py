@@ -73,10 +73,9 @@ def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
         for p in (json.loads(f.read_text()) for f in (tmp_path / "pipelines").glob("*.json"))
     }
     pipes = {name: p["pose_model"] for name, p in manifests.items()}
-    # lmo-rgbd refines on the depth unless the request says refine=none; the others do not
-    assert {n: p["refine"] for n, p in manifests.items() if p.get("refine", "none") != "none"} == {
-        "lmo-rgbd": "icp"
-    }
+    # the RGB-D pipelines refine on the depth unless the request says refine=none
+    refined = {n: p["refine"] for n, p in manifests.items() if p.get("refine", "none") != "none"}
+    assert refined == {"lmo-rgbd": "icp", "lmo-dense": "icp"}
     assert pipes == {
         "lmo-rgb": "lmo-kp2d",
         "lmo-rgbd": "lmo-nocs",
