@@ -347,7 +347,7 @@ class PoseSet(Dataset):
             if self.points_uv:
                 uv = np.zeros((self.n, 2), np.float32)
                 if len(v):
-                    uv = (np.stack([u, v], 1) - [win.x0, win.y0]) * (self.size / win.side)
+                    uv = win.to_input_px(np.stack([u, v], 1), self.size)
                 out["points_uv"] = torch.from_numpy(uv.astype(np.float32))
                 out["kp_obj"] = torch.from_numpy(
                     (self.kp_mm[row["cls"]] / 1000.0).astype(np.float32)
