@@ -15,16 +15,19 @@ def _at(steps: list[dict], c: int) -> dict | None:
     return next((s for s in steps if s["concurrency"] == c), None)
 
 
+def _best_raw(raw: list[dict], role: str) -> dict | None:
+    """The raw-onnxruntime row of ``role`` (detector / pose) with the most items per second."""
+    rows = [x for x in raw if x["role"] == role]
+    return max(rows, key=lambda x: x["items_per_s"]) if rows else None
+
+
 def _raw_limit_fps(raw: list[dict], crops_per_frame: float) -> float | None:
     """Frames/s the two models alone allow: each at its best per-item cost (over the measured
     batch sizes), one detector image plus ``crops_per_frame`` pose crops a frame."""
-    best = {}
-    for role in ("detector", "pose"):
-        rates = [x["items_per_s"] for x in raw if x["role"] == role and x["items_per_s"] > 0]
-        if not rates:
-            return None
-        best[role] = 1.0 / max(rates)
-    return 1.0 / (best["detector"] + crops_per_frame * best["pose"])
+    det, pose = _best_raw(raw, "detector"), _best_raw(raw, "pose")
+    if det is None or pose is None or det["items_per_s"] <= 0 or pose["items_per_s"] <= 0:
+        return None
+    return 1.0 / (1.0 / det["items_per_s"] + crops_per_frame / pose["items_per_s"])
 
 
 def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
@@ -161,9 +164,8 @@ def write_markdown(r: dict[str, Any], out: Path, img_dir: Path) -> None:
             f"{row['items_per_s']:.1f} |"
         )
     for role in ("detector", "pose"):
-        rows = [x for x in r["raw"] if x["role"] == role]
-        if rows:
-            b = max(rows, key=lambda x: x["items_per_s"])
+        b = _best_raw(r["raw"], role)
+        if b is not None:
             L.append(
                 f"\nBest batch size for the {role}: **{b['batch']}** "
                 f"({b['items_per_s']:.1f} items/s)."
