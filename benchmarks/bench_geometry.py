@@ -42,7 +42,7 @@ from service.testing.keypoints import keypoint_model_output  # noqa: E402
 # the modules whose solvers are timed; --against REV loads their versions at a git revision
 SOLVER_MODULES = {"pnp": "solve_pnp_ransac", "rigid": ("kabsch", "fit_rigid_ransac"),
                   "voting": "vote_keypoints", "backproject": "backproject_depth",
-                  "icp": "refine_icp"}  # fmt: skip
+                  "icp": ("refine_icp", "refine_icp_depth")}  # fmt: skip
 
 K = np.array([[572.4114, 0.0, 325.2611], [0.0, 573.57043, 242.04899], [0.0, 0.0, 1.0]])
 BOX = {"min_x": -37.93, "min_y": -38.80, "min_z": -45.88,
@@ -226,6 +226,26 @@ def bench_icp_normals_given(S: SimpleNamespace) -> Callable[[], object]:
     return lambda: S.refine_icp(model, observed, R0, t0, normals_model=normals)
 
 
+def bench_icp_depth(S: SimpleNamespace) -> Callable[[], object] | None:
+    """As icp_2000_normals_given, but against a depth image (the detection box's window, as the
+    service refines): a z-buffered splat of a dense sample of the same surface, 0.5 mm noise."""
+    refine = getattr(S, "refine_icp_depth", None)
+    if refine is None:
+        return None
+    model, _, R0, t0 = _icp_scene()
+    R, t = _pose(5)
+    K = np.array([[572.4, 0.0, 100.0], [0.0, 573.6, 90.0], [0.0, 0.0, 1.0]])
+    cam = _l_shape(100_000, 6) @ R.T + t
+    px = np.rint(cam[:, :2] / cam[:, 2:] * (K[0, 0], K[1, 1]) + K[:2, 2]).astype(int)
+    depth = np.full((180, 200), np.inf)
+    ok = (px >= 0).all(1) & (px[:, 0] < 200) & (px[:, 1] < 180)
+    np.minimum.at(depth, (px[ok, 1], px[ok, 0]), cam[ok, 2])
+    depth[~np.isfinite(depth)] = 0.0
+    depth[depth > 0] += np.random.default_rng(5).normal(0, 0.5, int((depth > 0).sum()))
+    normals = estimate_normals(model)
+    return lambda: refine(model, normals, depth, K, R0, t0)
+
+
 def bench_adds(S: SimpleNamespace) -> Callable[[], object] | None:
     try:
         metrics = importlib.import_module("service.geometry.metrics")
@@ -253,6 +273,7 @@ BENCHES: list[tuple[str, Callable[[SimpleNamespace], Bench | tuple[Bench, int] |
     ("backproject_640x480", bench_backproject),
     ("icp_2000", bench_icp),
     ("icp_2000_normals_given", bench_icp_normals_given),
+    ("icp_depth_2000", bench_icp_depth),
     ("adds_2000", bench_adds),
 ]
 ROOT = Path(__file__).resolve().parents[1]
@@ -290,7 +311,7 @@ def _solvers(mods: Mapping[str, object]) -> SimpleNamespace:
     names: dict[str, object] = {}
     for m, fns in SOLVER_MODULES.items():
         for fn in (fns,) if isinstance(fns, str) else fns:
-            names[fn] = getattr(mods[m], fn)
+            names[fn] = getattr(mods[m], fn, None)  # None: not at that revision (skipped)
     return SimpleNamespace(**names)
 
 

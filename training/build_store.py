@@ -19,7 +19,7 @@ import numpy as np
 from service.geometry.transforms import box_keypoints_mm
 from training.crops import NORMALISATION
 from training.lmo import OBJ_IDS, OBJ_NAMES, add_lmo_dir_arg, load_mesh, models_info, symmetries
-from training.paths import CKPT_DIR
+from training.paths import record_path
 
 SCALE = NORMALISATION.scale
 MEAN = list(NORMALISATION.mean)
@@ -185,9 +185,9 @@ def _preprocess(h: int, w: int, **extra: Any) -> dict[str, Any]:
 
 def write_manifest(store: Path, name: str) -> Path | None:
     """models/<name>/manifest.json from the exported graph and its export record."""
-    rec_path = CKPT_DIR / f"{name}.export.json"
+    rec_path = record_path(f"{name}.export.json")
     onnx_path = store / "models" / name / "1" / "model.onnx"
-    if not rec_path.exists() or not onnx_path.exists():
+    if rec_path is None or not onnx_path.exists():
         return None
     rec = json.loads(rec_path.read_text())
     inputs, outputs = _graph_io(onnx_path)

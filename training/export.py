@@ -3,7 +3,8 @@ against torch on fixed inputs, and time onnxruntime at batch 1/8/32.
 
     python -m training.export [--store model_store] [--only lmo-kp2d]
 
-Writes ``<store>/models/<name>/1/model.onnx`` and ``training/checkpoints/<name>.export.json``.
+Writes ``<store>/models/<name>/1/model.onnx`` and ``training/evals/<name>.export.json``
+(committed: the model cards are written from it).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import torch
 from torch import nn
 
 from training.nets import build_detector
-from training.paths import CKPT_DIR, WEIGHTS_DIR
+from training.paths import CKPT_DIR, EVALS_DIR, WEIGHTS_DIR
 from training.train_pose import build_model
 from training.trainer import load_checkpoint
 
@@ -173,7 +174,8 @@ def export_one(name: str, store: Path, threads: int = 2) -> dict:
         **{k: v for k, v in extra.items() if k != "history"},
         "final_losses": extra["history"][-1] if extra["history"] else {},
     }
-    (CKPT_DIR / f"{name}.export.json").write_text(json.dumps(info, indent=1))
+    EVALS_DIR.mkdir(parents=True, exist_ok=True)
+    (EVALS_DIR / f"{name}.export.json").write_text(json.dumps(info, indent=1))
     return info
 
 

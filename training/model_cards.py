@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 
 from training.evaluate import markdown, side_by_side
-from training.paths import CKPT_DIR
+from training.paths import record_path
 
 ARCH = {
     "lmo-detector": (
@@ -309,6 +309,21 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
 
 EVALS = (
     (
+        "eval_v3_test_dense.json",
+        "In distribution: `test_dense` of lmo_v3",
+        "Split `test_dense` of `training/data/lmo_v3` (300 frames, seed 33, `--shading pbr`, "
+        "dense clutter with visible distractors, photo surfaces from the training pool): the "
+        "distribution of `train_pbr`.",
+    ),
+    (
+        "eval_v3_test_shift.json",
+        "Domain shift: `test_shift` of lmo_v3",
+        "Split `test_shift` of `training/data/lmo_v3` (300 frames, seed 31, `--shading pbr`, "
+        "`--photos shift`): table surfaces, backgrounds and image-based light from photographs "
+        "never used in training, other distractor shapes. Harder than lmo_v2's: distractors "
+        "now show and occlude.",
+    ),
+    (
         "eval_test_dense.json",
         "In distribution: `test_dense`",
         "Split `test_dense` of `training/data/lmo_v2` (300 frames, dense clutter, procedural "
@@ -345,13 +360,13 @@ def main(argv: list[str] | None = None) -> None:
     )
     a = ap.parse_args(argv)
     evals = [
-        (title, blurb, json.loads((CKPT_DIR / f).read_text()))
+        (title, blurb, json.loads(path.read_text()))
         for f, title, blurb in EVALS
-        if (CKPT_DIR / f).exists()
+        if (path := record_path(f)) is not None
     ]
     for name in dict.fromkeys([*ARCH, *ARCH_PRETRAINED]):
-        rec_path = CKPT_DIR / f"{name}.export.json"
-        if not rec_path.exists():
+        rec_path = record_path(f"{name}.export.json")
+        if rec_path is None:
             continue
         rec = json.loads(rec_path.read_text())
         out = Path(a.store) / "models" / name / "MODEL_CARD.md"

@@ -1,4 +1,4 @@
-"""Point-to-plane ICP refinement of a model pose against observed (depth) points.
+"""Point-to-plane ICP refinement of a model pose against observed depth: points or an image.
 
 The model points are in the object frame and the observed points in the camera frame, both in
 **millimetres**; the pose maps object to camera: ``x_cam = R @ x_obj + t_mm``.
@@ -11,6 +11,8 @@ point-to-point ICP, which needs 20-35 iterations from 1-2 degrees off where this
 (a few of them on a 500-point subset). The nearest-neighbour queries are most of the cost; once
 the updates are small, a cache (:class:`_NearestCache`) re-queries only the points whose nearest
 observed points may have changed, and gives exactly the answers of a full query.
+:func:`refine_icp` takes any observed point set; :func:`refine_icp_depth` takes the depth image
+itself and finds partners through its pixel grid, with no tree (what the service uses).
 
 Only the camera-facing side of an object is visible in depth. Callers should pass the model's
 visible-side points (e.g. those whose normals face the camera at the initial pose) when they can;
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -30,10 +33,16 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
-from service.geometry._guards import as_matrix, as_points, as_vector, require_finite_pose
+from service.geometry._guards import (
+    as_intrinsics,
+    as_matrix,
+    as_points,
+    as_vector,
+    require_finite_pose,
+)
 from service.geometry.normals import estimate_normals
 
-__all__ = ["IcpResult", "refine_icp"]
+__all__ = ["IcpResult", "refine_icp", "refine_icp_depth"]
 
 _COARSE_POINTS = 500  # model points per coarse iteration (large models only)
 # Switch to all points once an update moves points less than this (or 3 x the tolerance): the
@@ -122,11 +131,7 @@ def refine_icp(
     Po = as_points(pts_observed_mm, 3, "pts_observed_mm")
     R = as_matrix(R_init, (3, 3), "R_init")
     t = as_vector(t_init_mm, 3, "t_init_mm")
-    if not (max_distance_mm > 0) or iterations < 0 or not (0.0 <= trim_fraction < 1.0):
-        raise ShapeError(
-            "need max_distance_mm > 0, iterations >= 0, 0 <= trim_fraction < 1",
-            field="max_distance_mm",
-        )
+    _check_params(max_distance_mm, iterations, trim_fraction)
     if Pm.shape[0] < 3 or Po.shape[0] < 3:
         raise DegenerateInput(
             "ICP needs at least 3 model and 3 observed points", field="pts_observed_mm"
@@ -167,19 +172,9 @@ def refine_icp(
                 f"of the observed points",
                 field="pts_observed_mm",
             )
-        keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
-        if keep_n < close.size:
-            close = close[np.argpartition(dist[close], keep_n - 1)[:keep_n]]
-        c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
-        omega, delta = _plane_step(X[close], partners[close], N_cur[close] @ R.T, c)
-        dR = np.asarray(cv2.Rodrigues(omega)[0], dtype=np.float64)
-        # x -> dR (x - c) + c + delta for every model point x at the current pose
-        R = dR @ R
-        t = dR @ (t - c) + c + delta
-        # bound on the largest model-point displacement caused by this update: the pivot's move
-        # plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 = sqrt(3 - tr dR)
-        rot_gap = math.sqrt(max(0.0, 3.0 - float(dR[0, 0] + dR[1, 1] + dR[2, 2])))
-        move = math.sqrt(float(delta @ delta)) + rot_gap * radius
+        R, t, move = _trimmed_step(
+            R, t, X, partners, N_cur, dist, close, trim_fraction, centroid, radius
+        )
         if stride == 1 and move < tolerance_mm:
             converged = True
             break
@@ -196,6 +191,163 @@ def refine_icp(
     rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else math.inf
     require_finite_pose(R, t, "ICP")
     return IcpResult(R, t, fitness, rmse, it, converged)
+
+
+def refine_icp_depth(
+    pts_model_mm: ArrayLike,
+    normals_model: ArrayLike,
+    depth_mm: ArrayLike,
+    K: ArrayLike,
+    R_init: ArrayLike,
+    t_init_mm: ArrayLike,
+    *,
+    max_distance_mm: float = 20.0,
+    iterations: int = 30,
+    trim_fraction: float = 0.1,
+    tolerance_mm: float = 0.1,
+    search_px: int = 1,
+) -> IcpResult:
+    """Refine ``(R_init, t_init_mm)`` by point-to-plane ICP against a depth image, matching
+    through the image grid instead of a search tree (projective data association with a local
+    search, as RGB-D odometry does).
+
+    Each iteration projects the posed model points into the image and takes as each one's
+    partner the nearest back-projected depth point among the ``(2 search_px + 1)^2`` pixels
+    around its own; partners farther than ``max_distance_mm`` are dropped, then the worst
+    ``trim_fraction``, and the pose takes the Gauss-Newton step on the point-to-plane distances,
+    as :func:`refine_icp`. Pure projection (the pixel under the point only) lets a pose slide
+    sideways by millimetres: grazing faces, whose normals are what fixes the lateral position,
+    are the ones it pairs worst; the small search removes that (within 0.15 mm of the pose on a
+    noise-free box scene where pure projection stayed 2-3 mm off) at the cost of a gather of
+    9 pixels per point, and no tree to build. Use it when the depth image is at hand (a
+    request's); :func:`refine_icp` is for unorganised point sets.
+
+    Args:
+        pts_model_mm: (M, 3) model points, object frame, mm (visible side preferred, see module).
+        normals_model: (M, 3) their unit normals, object frame (sign free).
+        depth_mm: (H, W) depth along the camera's z axis, mm; 0, negative or NaN: no
+            measurement.
+        K: (3, 3) pinhole intrinsics of the depth image (registered to the colour image).
+        R_init: (3, 3) initial rotation, object -> camera.
+        t_init_mm: (3,) initial translation, object -> camera, mm.
+        max_distance_mm: largest correspondence distance, mm.
+        iterations: iteration cap.
+        trim_fraction: fraction in [0, 1) of the farthest correspondences dropped per iteration.
+        tolerance_mm: convergence threshold on the update's largest point displacement, mm (0.1 mm
+            by default: a hundredth of the ADD threshold of the smallest LM-O object).
+        search_px: half-width of the pixel window searched around each projected point.
+
+    Returns:
+        :class:`IcpResult` (``fitness`` and ``rmse_mm`` over the point-to-partner distances at
+        the final pose).
+
+    Raises:
+        ShapeError: wrong shapes or parameters.
+        DegenerateInput: fewer than 3 model points.
+        SolverFailed: fewer than 3 correspondences within ``max_distance_mm`` at some iteration.
+    """
+    Pm = as_points(pts_model_mm, 3, "pts_model_mm")
+    Nm = as_points(normals_model, 3, "normals_model")
+    if Nm.shape[0] != Pm.shape[0]:
+        raise ShapeError(
+            f"normals_model has {Nm.shape[0]} rows but pts_model_mm has {Pm.shape[0]}",
+            field="normals_model",
+        )
+    D = np.asarray(depth_mm)
+    if D.ndim != 2 or D.shape[0] < 2 or D.shape[1] < 2:
+        raise ShapeError(f"depth_mm must be (H, W), got shape {D.shape}", field="depth")
+    Km = as_intrinsics(K)
+    R = as_matrix(R_init, (3, 3), "R_init")
+    t = as_vector(t_init_mm, 3, "t_init_mm")
+    _check_params(max_distance_mm, iterations, trim_fraction)
+    if not 0 <= search_px <= 8:
+        raise ShapeError(f"search_px must be in 0..8, got {search_px}", field="search_px")
+    if Pm.shape[0] < 3:
+        raise DegenerateInput("ICP needs at least 3 model points", field="pts_model_mm")
+    surface = _DepthSurface(D, Km, search_px)
+    centroid = Pm.mean(axis=0)
+    radius = math.sqrt(float(((Pm - centroid) ** 2).sum(axis=1).max()))
+    converged = False
+    it = 0
+    while it < iterations:
+        it += 1
+        X = Pm @ R.T + t
+        dist, partners = surface.partners(X)
+        close = np.flatnonzero(dist <= max_distance_mm)
+        if close.size < 3:
+            raise SolverFailed(
+                f"ICP: only {close.size} model points within {max_distance_mm} mm of the depth",
+                field="depth",
+            )
+        R, t, move = _trimmed_step(
+            R, t, X, partners, Nm, dist, close, trim_fraction, centroid, radius
+        )
+        if move < tolerance_mm:
+            converged = True
+            break
+    dist, _ = surface.partners(Pm @ R.T + t)
+    ok = dist <= max_distance_mm  # a point with no depth around has its partner 1e9 mm away
+    fitness = float(ok.mean())
+    rmse = float(np.sqrt(np.mean(dist[ok] ** 2))) if ok.any() else math.inf
+    require_finite_pose(R, t, "ICP")
+    return IcpResult(R, t, fitness, rmse, it, converged)
+
+
+_FAR_MM = 1e9  # where a pixel has no depth: a point no model point is ever matched to
+
+
+class _DepthSurface:
+    """The depth image as back-projected points on its pixel grid, searched around each query
+    point's own pixel."""
+
+    def __init__(self, depth_mm: NDArray[Any], K: NDArray[np.float64], radius_px: int) -> None:
+        D = np.asarray(depth_mm, dtype=np.float64)
+        h, w = D.shape
+        fx, skew, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+        y_n = (np.arange(h, dtype=np.float64) - cy) / fy
+        x_n = (np.arange(w, dtype=np.float64)[None, :] - cx - skew * y_n[:, None]) / fx
+        valid = np.isfinite(D) & (D > 0)
+        # each pixel's point on a grid padded by a band of 2 r + 1 empty pixels, so that a
+        # window around any pixel of the image, or around the band's corner pixel (r, r), where
+        # points outside the image are sent, stays on the grid
+        pad = 2 * radius_px + 1
+        wp = w + 2 * pad
+        planes = []  # x, y, z of each pixel's point, each flattened: one gather per coordinate
+        for coord in (x_n * D, np.broadcast_to(y_n[:, None], D.shape) * D, D):
+            plane = np.full((h + 2 * pad, wp), _FAR_MM)
+            plane[pad : pad + h, pad : pad + w] = np.where(valid, coord, _FAR_MM)
+            planes.append(plane.reshape(-1))
+        self._x, self._y, self._z = planes
+        self._h, self._w, self._wp, self._pad = h, w, wp, pad
+        self._nowhere = radius_px * wp + radius_px  # the band's pixel (r, r)
+        self._fx, self._skew, self._cx, self._fy, self._cy = fx, skew, cx, fy, cy
+        dv, du = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
+        self._offsets = (dv * wp + du).reshape(1, -1)
+
+    def partners(self, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(dist, partners)`` for camera-frame points ``X`` (m, 3), mm: each point's nearest
+        depth point among the pixels around the one it projects to, and the distance to it;
+        a point with none (outside the image, no depth around) gets a partner ~1e9 mm away."""
+        z = X[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            y_n = X[:, 1] / z
+            # pixel centres at integer coordinates, as service.geometry.backproject has them
+            u = np.rint((X[:, 0] / z) * self._fx + y_n * self._skew + self._cx)
+            v = np.rint(y_n * self._fy + self._cy)
+            inside = (z > 0) & (u >= 0) & (v >= 0) & (u < self._w) & (v < self._h)
+        centre = np.where(inside, (v + self._pad) * self._wp + (u + self._pad), self._nowhere)
+        idx = centre.astype(np.intp)[:, None] + self._offsets  # (m, c) pixels searched
+        d2 = np.zeros(idx.shape)
+        for plane, coord in ((self._x, X[:, 0]), (self._y, X[:, 1]), (self._z, X[:, 2])):
+            diff = np.take(plane, idx)
+            diff -= coord[:, None]
+            diff *= diff
+            d2 += diff
+        best = np.argmin(d2, axis=1)
+        rows = np.arange(X.shape[0])
+        pick = idx[rows, best]
+        q = np.stack((np.take(self._x, pick), np.take(self._y, pick), np.take(self._z, pick)), 1)
+        return np.sqrt(d2[rows, best]), q
 
 
 class _NearestCache:
@@ -260,6 +412,45 @@ class _NearestCache:
         return np.sqrt(nearest2), partners
 
 
+def _check_params(max_distance_mm: float, iterations: int, trim_fraction: float) -> None:
+    if not (max_distance_mm > 0) or iterations < 0 or not (0.0 <= trim_fraction < 1.0):
+        raise ShapeError(
+            "need max_distance_mm > 0, iterations >= 0, 0 <= trim_fraction < 1",
+            field="max_distance_mm",
+        )
+
+
+def _trimmed_step(
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    X: NDArray[np.float64],
+    partners: NDArray[np.float64],
+    normals_obj: NDArray[np.float64],
+    dist: NDArray[np.float64],
+    close: NDArray[np.intp],
+    trim_fraction: float,
+    centroid: NDArray[np.float64],
+    radius: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """One ICP update of the pose ``(R, t)`` from the model points at it ``X`` (m, 3), their
+    ``partners`` and distances ``dist`` (m,), over the rows ``close`` (at least 3) less their
+    farthest ``trim_fraction``; returns the new pose and a bound on the largest displacement of
+    a model point (within ``radius`` of ``centroid``, object frame) that the update caused."""
+    keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
+    if keep_n < close.size:
+        close = close[np.argpartition(dist[close], keep_n - 1)[:keep_n]]
+    c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
+    omega, delta = _plane_step(X[close], partners[close], normals_obj[close] @ R.T, c)
+    dR = np.asarray(cv2.Rodrigues(omega)[0], dtype=np.float64)
+    # x -> dR (x - c) + c + delta for every model point x at the current pose
+    R = dR @ R
+    t = dR @ (t - c) + c + delta
+    # the pivot's move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 =
+    # sqrt(3 - tr dR)
+    rot_gap = math.sqrt(max(0.0, 3.0 - float(dR[0, 0] + dR[1, 1] + dR[2, 2])))
+    return R, t, math.sqrt(float(delta @ delta)) + rot_gap * radius
+
+
 def _plane_step(
     x: NDArray[np.float64], q: NDArray[np.float64], n: NDArray[np.float64], c: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -268,7 +459,11 @@ def _plane_step(
     matched points ``x`` (m, 3), their partners ``q`` (m, 3) and the unit normals ``n`` (m, 3)
     at ``x``, all camera frame, mm."""
     J = np.empty((x.shape[0], 7))
-    J[:, :3] = np.cross(x - c, n)  # d/d omega of (omega x (x - c)) . n
+    r = x - c
+    # d/d omega of (omega x r) . n = r x n, written out (np.cross costs more than the rest)
+    J[:, 0] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]
+    J[:, 1] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
+    J[:, 2] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
     J[:, 3:6] = n
     J[:, 6] = np.add.reduce((x - q) * n, axis=1)  # the residuals, as a 7th column
     M = J.T @ J

@@ -16,7 +16,6 @@ from service.geometry.backproject import (
     backproject_depth,
     backproject_depth_with_pixels,
     sample_indices,
-    sample_points,
 )
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
 from service.kinds.registry import pose_kind
@@ -38,7 +37,6 @@ from service.store.objects import ObjectSet
 log = logging.getLogger("sextant.pipeline")
 
 MIN_DEPTH_POINTS = 10
-ICP_MAX_OBSERVED = 3000
 
 
 @dataclass(frozen=True)
@@ -115,7 +113,6 @@ class _Crop:
     object_id: int
     box: tuple[float, float, float, float]
     score: float
-    observed_mm: np.ndarray | None
 
 
 class PosePipeline:
@@ -189,24 +186,19 @@ class PosePipeline:
             box = tuple(float(v) for v in det.boxes_xyxy[i])
             window = crop_window(box, pre.crop_padding)
             image = self._pose_norm.to_chw(crop_and_resize(q.rgb, window, size))
-            pts_centred = centroid = observed_mm = points_uv = None
-            if q.depth_mm is not None and (self.needs_depth or q.refine == "icp"):
+            pts_centred = centroid = points_uv = None
+            if q.depth_mm is not None and self.needs_depth:
                 pts_m, uv_px = self._box_depth(q.depth_mm, q.K, box)
                 if len(pts_m) < MIN_DEPTH_POINTS:
                     log.debug("detection of object %d has %d depth points", oid, len(pts_m))
-                    if self.needs_depth:
-                        continue
-                else:
-                    if pre.num_points > 0:
-                        idx = sample_indices(len(pts_m), pre.num_points, seed=0)
-                        sampled = pts_m[idx].astype(np.float64)  # sample_points(pts_m, n, seed=0)
-                        centroid = sampled.mean(axis=0)
-                        pts_centred = (sampled - centroid).astype(np.float32)
-                        if uv_px is not None:
-                            points_uv = window.to_input_px(uv_px[idx], size).astype(np.float32)
-                    if q.refine == "icp":
-                        keep = sample_points(pts_m, min(len(pts_m), ICP_MAX_OBSERVED), seed=1)
-                        observed_mm = keep.astype(np.float64) * 1000.0
+                    continue
+                if pre.num_points > 0:
+                    idx = sample_indices(len(pts_m), pre.num_points, seed=0)
+                    sampled = pts_m[idx].astype(np.float64)  # sample_points(pts_m, n, seed=0)
+                    centroid = sampled.mean(axis=0)
+                    pts_centred = (sampled - centroid).astype(np.float32)
+                    if uv_px is not None:
+                        points_uv = window.to_input_px(uv_px[idx], size).astype(np.float32)
             ctx = CropContext(
                 window=window,
                 obj=self.objects.objects[oid],
@@ -220,7 +212,7 @@ class PosePipeline:
             )
             row = pm.classes.index(oid)
             job = PoseJob(image=image, points=pts_centred, class_row=row, points_uv=points_uv)
-            crops.append(_Crop(ctx, job, oid, box, score, observed_mm))  # type: ignore[arg-type]
+            crops.append(_Crop(ctx, job, oid, box, score))  # type: ignore[arg-type]
             taken[oid] = taken.get(oid, 0) + 1
         return crops
 
@@ -252,12 +244,13 @@ class PosePipeline:
             refined = False
             R, t_mm, rmse = sol.R_cam_from_obj, sol.t_cam_from_obj_mm, sol.fit_rmse_mm
             obj = crop.ctx.obj
-            if q.refine == "icp" and crop.observed_mm is not None and obj.pts_obj_mm is not None:
+            if q.refine == "icp" and q.depth_mm is not None and obj.pts_obj_mm is not None:
                 t1 = time.perf_counter()
                 try:
                     ref = refine_with_depth(
                         obj.pts_obj_mm.astype(np.float64),
-                        crop.observed_mm,
+                        q.depth_mm,
+                        crop.box,
                         R,
                         t_mm,
                         q.K,
