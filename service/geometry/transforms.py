@@ -19,6 +19,7 @@ from service.geometry._guards import as_intrinsics, as_matrix, as_points, as_vec
 
 __all__ = [
     "project_points",
+    "project_points_unchecked",
     "quat_xyzw_from_matrix",
     "matrix_from_quat_xyzw",
     "cuboid_corners_mm",
@@ -37,12 +38,24 @@ def as_rotation(R: ArrayLike, name: str = "R") -> NDArray[np.float64]:
     """``R`` as a float64 (3, 3) rotation; raises DegenerateInput unless ``R^T R = I`` (within 1e-3)
     and ``det R > 0``."""
     arr = as_matrix(R, (3, 3), name)
-    err = np.abs(arr.T @ arr - np.eye(3)).max()
-    if err > _ORTHO_TOL or np.linalg.det(arr) <= 0:
+    err, det = _orthonormality(arr.tolist())
+    if err > _ORTHO_TOL or det <= 0:
         raise DegenerateInput(
             f"{name} is not a rotation matrix (|R^T R - I| = {err:.2e})", field=name
         )
     return arr
+
+
+def _orthonormality(m: list[list[float]]) -> tuple[float, float]:
+    """``max |R^T R - I|`` and ``det R`` of a 3 x 3 matrix given as nested lists, in plain
+    float arithmetic (numpy's per-call overhead is most of the cost at this size)."""
+    err = 0.0
+    for i in range(3):
+        for j in range(i, 3):
+            g = m[0][i] * m[0][j] + m[1][i] * m[1][j] + m[2][i] * m[2][j]
+            err = max(err, abs(g - (1.0 if i == j else 0.0)))
+    (a, b, c), (d, e, f), (g, h, k) = m
+    return err, a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
 
 
 def project_points(
@@ -63,10 +76,20 @@ def project_points(
         (N, 2) float64 pixel coordinates ``(u, v)`` (u = column). Points with camera depth
         ``z <= 0`` (on or behind the camera plane) have no image and come back as NaN.
     """
-    P = as_points(pts_obj_mm, 3, "pts_obj_mm")
-    R = as_matrix(R_cam_from_obj, (3, 3), "R_cam_from_obj")
-    t = as_vector(t_cam_from_obj_mm, 3, "t_cam_from_obj_mm")
-    Km = as_intrinsics(K)
+    return project_points_unchecked(
+        as_points(pts_obj_mm, 3, "pts_obj_mm"),
+        as_matrix(R_cam_from_obj, (3, 3), "R_cam_from_obj"),
+        as_vector(t_cam_from_obj_mm, 3, "t_cam_from_obj_mm"),
+        as_intrinsics(K),
+    )
+
+
+def project_points_unchecked(
+    P: NDArray[np.float64], R: NDArray[np.float64], t: NDArray[np.float64], Km: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """:func:`project_points` for inputs already checked: float64 arrays of shapes (N, 3), (3, 3),
+    (3,) and a pinhole (3, 3) (e.g. a solver's pose and a validated camera); the same result,
+    without the ~10 us of checks."""
     X = P @ R.T + t
     z = X[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -84,23 +107,24 @@ def quat_xyzw_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
     Returns:
         (4,) float64 unit quaternion, canonical sign ``w >= 0``.
     """
-    m = as_rotation(R)
+    # plain floats: numpy scalar arithmetic costs more than the formulas
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = as_rotation(R).tolist()
     # Shepperd's method: divide by the largest of the four diagonal combinations for stability.
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    cands = (tr, m[0, 0], m[1, 1], m[2, 2])
-    i = int(np.argmax(cands))
+    tr = m00 + m11 + m22
+    cands = (tr, m00, m11, m22)
+    i = max(range(4), key=cands.__getitem__)  # the first largest, as np.argmax
     if i == 0:
         s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
-        q = (m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1], 0.25 * s * s)
+        q = (m21 - m12, m02 - m20, m10 - m01, 0.25 * s * s)
     elif i == 1:
-        s = 2.0 * math.sqrt(max(1.0 + m[0, 0] - m[1, 1] - m[2, 2], 0.0))
-        q = (0.25 * s * s, m[0, 1] + m[1, 0], m[0, 2] + m[2, 0], m[2, 1] - m[1, 2])
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
+        q = (0.25 * s * s, m01 + m10, m02 + m20, m21 - m12)
     elif i == 2:
-        s = 2.0 * math.sqrt(max(1.0 + m[1, 1] - m[0, 0] - m[2, 2], 0.0))
-        q = (m[0, 1] + m[1, 0], 0.25 * s * s, m[1, 2] + m[2, 1], m[0, 2] - m[2, 0])
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
+        q = (m01 + m10, 0.25 * s * s, m12 + m21, m02 - m20)
     else:
-        s = 2.0 * math.sqrt(max(1.0 + m[2, 2] - m[0, 0] - m[1, 1], 0.0))
-        q = (m[0, 2] + m[2, 0], m[1, 2] + m[2, 1], 0.25 * s * s, m[1, 0] - m[0, 1])
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
+        q = (m02 + m20, m12 + m21, 0.25 * s * s, m10 - m01)
     out = np.asarray(q, dtype=np.float64) / s
     out /= np.linalg.norm(out)
     if out[3] < 0:

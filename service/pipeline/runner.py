@@ -17,7 +17,11 @@ from service.geometry.backproject import (
     backproject_depth_with_pixels,
     sample_indices,
 )
-from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
+from service.geometry.transforms import (
+    box_keypoints_mm,
+    project_points_unchecked,
+    quat_xyzw_from_matrix,
+)
 from service.kinds.registry import pose_kind
 from service.kinds.solve import CropContext, Solution
 from service.pipeline.detector import Detections
@@ -293,7 +297,9 @@ class PosePipeline:
     ) -> PoseEstimate:
         obj = crop.ctx.obj
         box = obj.cuboid_mm if sol.box_mm is None else box_keypoints_mm(sol.box_mm)
-        cuboid = project_points(box, R, t_mm, K)
+        t_mm = np.asarray(t_mm, dtype=np.float64)
+        # a solver's pose and the request's checked camera: no need to check them again
+        cuboid = project_points_unchecked(box, R, t_mm, K)
         return PoseEstimate(
             object_id=obj.id,
             object_name=obj.name,
@@ -301,7 +307,7 @@ class PosePipeline:
             detection_score=crop.score,
             bbox_xyxy=crop.box,
             R_cam_from_obj=R,
-            t_cam_from_obj_m=np.asarray(t_mm, dtype=np.float64) / 1000.0,
+            t_cam_from_obj_m=t_mm / 1000.0,
             quaternion_xyzw=quat_xyzw_from_matrix(R),
             cuboid_px=cuboid,
             size_m=sol.size_m,

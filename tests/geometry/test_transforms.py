@@ -14,7 +14,9 @@ from service.geometry.transforms import (
     cuboid_corners_mm,
     invert_pose,
     matrix_from_quat_xyzw,
+    as_rotation,
     project_points,
+    project_points_unchecked,
     quat_xyzw_from_matrix,
     rotation_angle_deg,
 )
@@ -28,6 +30,30 @@ def test_project_points_matches_opencv() -> None:
     R = cv2.Rodrigues(rvec)[0]
     ref = cv2.projectPoints(P, rvec, t, K_LMO, None)[0].reshape(-1, 2)
     np.testing.assert_allclose(project_points(P, R, t, K_LMO), ref, atol=1e-9)
+
+
+def test_unchecked_projection_is_the_checked_one() -> None:
+    """The pipeline's projection without the input checks gives the same numbers, bit for bit."""
+    rng = np.random.default_rng(1)
+    P = rng.uniform(-50, 50, (9, 3))
+    R, t = Rotation.random(random_state=1).as_matrix(), np.array([5.0, -10.0, 650.0])
+    np.testing.assert_array_equal(
+        project_points_unchecked(P, R, t, K_LMO), project_points(P, R, t, K_LMO)
+    )
+
+
+def test_as_rotation_tolerance_and_reflections() -> None:
+    """Within 1e-3 of orthonormal is a rotation; beyond, or with det < 0, DegenerateInput."""
+    R = Rotation.random(random_state=2).as_matrix()
+    as_rotation(R * (1.0 + 4e-4))
+    with pytest.raises(DegenerateInput, match="not a rotation"):
+        as_rotation(R * (1.0 + 6e-4))  # |R^T R - I| = 1.2e-3 on the diagonal
+    with pytest.raises(DegenerateInput):
+        as_rotation(-R)
+    skew = R.copy()
+    skew[0, 1] += 2e-3
+    with pytest.raises(DegenerateInput):
+        as_rotation(skew)
 
 
 def test_project_points_behind_camera_is_nan() -> None:
