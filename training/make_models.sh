@@ -36,9 +36,10 @@
 #   train_pbr    5000 frames (seed 30)
 #   test_dense    300 frames, as train_pbr (seed 33)          -- in distribution
 #   test_shift    300 frames, held-out photos only (seed 31)  -- domain shift
-#   kp2d r7       train_pbr, lr 3e-4, 100 min (resumed from r6)
-#   detector r7   train_pbr, lr 3e-4, 55 min (resumed from r6; side by side with kp2d r7)
-#   nocs r3       train_pbr, lr 3e-4, 40 min (resumed from r2; after detector r7)
+#   kp2d r7       train_pbr, lr 3e-4, 15 + 80 min (resumed from r6; cut after one epoch by a
+#                 machine restart, resumed from that epoch's committed weights)
+#   detector r7   train_pbr, lr 3e-4, 45 min (resumed from r6; side by side with kp2d r7)
+#   nocs r3       train_pbr, lr 3e-4, 30 min (resumed from r2; after detector r7)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -122,8 +123,8 @@ round kp2d r6 140 4e-4 train_dense train_photo &
 { round detector r6 40 3e-4 train_dense train_photo && round nocs r2 90 5e-4 train_dense train_photo; } &
 round dense r1 110 1e-3 train_dense train_photo &
 wait
-DATA=$V3 round kp2d r7 100 3e-4 train_pbr &
-{ DATA=$V3 round detector r7 55 3e-4 train_pbr && DATA=$V3 round nocs r3 40 3e-4 train_pbr; } &
+DATA=$V3 round kp2d r7 80 3e-4 train_pbr &
+{ DATA=$V3 round detector r7 45 3e-4 train_pbr && DATA=$V3 round nocs r3 30 3e-4 train_pbr; } &
 wait
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
