@@ -6,6 +6,7 @@ the service's (``training.crops``)."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import sys
 import time
@@ -56,14 +57,34 @@ def read_rgb(path: Path) -> np.ndarray:
 
 
 def build_cache(split_dir: str | Path, cache_dir: str | Path) -> Path:
-    """Decode a BOP split once into .npy arrays (rgb, depth_mm, inst label maps, K, instances)."""
+    """Decode a BOP split once into .npy arrays (rgb, depth_mm, inst label maps, K, instances).
+
+    One process builds at a time (an exclusive ``flock`` on ``cache_dir/.lock``); the others
+    wait and then find it done. Two trainings started side by side on one split used to write
+    the same memory-mapped files at once, each truncating them under the other's mapping: the
+    one that touched a page past the new end died of SIGBUS.
+    """
     split_dir, cache_dir = Path(split_dir), Path(cache_dir)
-    done = cache_dir / "done.json"
     ds = open_split(split_dir)
     frames = split_frames(ds)
-    if done.exists() and json.loads(done.read_text()).get("frames") == len(frames):
-        return cache_dir
     cache_dir.mkdir(parents=True, exist_ok=True)
+    with open(cache_dir / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not _cache_complete(cache_dir, len(frames)):
+            _write_cache(ds, frames, split_dir, cache_dir)
+    return cache_dir
+
+
+def _cache_complete(cache_dir: Path, frames: int) -> bool:
+    done = cache_dir / "done.json"
+    return done.exists() and json.loads(done.read_text()).get("frames") == frames
+
+
+def _write_cache(
+    ds: BopDataset, frames: list[tuple[int, int]], split_dir: Path, cache_dir: Path
+) -> None:
+    done = cache_dir / "done.json"
+    done.unlink(missing_ok=True)  # a cache being rewritten is not complete until the end
     n = len(frames)
     rgb = np.lib.format.open_memmap(cache_dir / "rgb.npy", "w+", np.uint8, (n, 480, 640, 3))
     depth = np.lib.format.open_memmap(cache_dir / "depth.npy", "w+", np.uint16, (n, 480, 640))
@@ -104,7 +125,6 @@ def build_cache(split_dir: str | Path, cache_dir: str | Path) -> Path:
     depth.flush()
     inst.flush()
     done.write_text(json.dumps({"frames": n}))
-    return cache_dir
 
 
 class Cache:

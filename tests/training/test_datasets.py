@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +14,7 @@ torch = pytest.importorskip("torch", reason="the training sets need the [train] 
 
 from service.geometry.transforms import box_keypoints_mm, project_points  # noqa: E402
 from service.pipeline.preprocess import crop_and_resize, crop_window  # noqa: E402
+from training import datasets  # noqa: E402
 from training.bop_write import Annotation, SceneWriter  # noqa: E402
 from training.crops import box_points, normalise  # noqa: E402
 from training.datasets import Cache, DetectorSet, PoseSet, build_cache, jitter_box  # noqa: E402
@@ -21,9 +25,8 @@ R = np.array([[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]])
 T_MM = np.array([20.0, -10.0, 600.0])
 
 
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory: pytest.TempPathFactory) -> Cache:
-    root = tmp_path_factory.mktemp("bop")
+def _split(root: Path) -> Path:
+    """A one-frame BOP split under ``root``: one object instance, 60 x 70 px, 600 mm away."""
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 256, size=(480, 640, 3), dtype=np.uint8)
     depth = np.zeros((480, 640), np.uint16)
@@ -33,7 +36,35 @@ def cache(tmp_path_factory: pytest.TempPathFactory) -> Cache:
     writer = SceneWriter(root / "train" / "000000")
     writer.add(0, rgb, depth, K, [Annotation(1, R, T_MM, mask, mask)], jpeg_quality=95)
     writer.close()
-    return Cache(build_cache(root / "train", root / "cache"))
+    return root / "train"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory: pytest.TempPathFactory) -> Cache:
+    root = tmp_path_factory.mktemp("bop")
+    return Cache(build_cache(_split(root), root / "cache"))
+
+
+def test_cache_is_built_once_by_side_by_side_builders(
+    cache: Cache, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two trainings starting on one split: one writes the cache, the other waits for it (they
+    used to write the same memory-mapped files at once and one died of SIGBUS)."""
+    split = _split(tmp_path)
+    writes: list[int] = []
+    real = datasets._write_cache
+
+    def slow_write(*args: object) -> None:
+        writes.append(threading.get_ident())
+        time.sleep(0.2)  # long enough for the other builder to arrive while this one writes
+        real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(datasets, "_write_cache", slow_write)
+    out = tmp_path / "cache"
+    with ThreadPoolExecutor(2) as pool:
+        dirs = list(pool.map(lambda _: build_cache(split, out), range(2)))
+    assert dirs == [out, out] and len(writes) == 1
+    assert np.array_equal(Cache(out).rgb, cache.rgb)
 
 
 def test_cache_holds_the_frame_and_instance(cache: Cache) -> None:
