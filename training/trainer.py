@@ -104,17 +104,19 @@ def train(
     steps_per_epoch: int,
     extra: dict | None = None,
     anneal_minutes: float | None = None,
+    weights_dir: Path = WEIGHTS_DIR,
 ) -> dict:
     """Train until ``epochs`` are done or ``max_minutes`` pass; save ``CKPT_DIR/name.pt``.
 
-    The learning rate follows a cosine from ``lr`` over all ``epochs``, or, with
+    The fp16 weights go to ``weights_dir/name.fp16.pt`` (``WEIGHTS_DIR``, committed, unless
+    told otherwise). The learning rate follows a cosine from ``lr`` over all ``epochs``, or, with
     ``anneal_minutes``, over that much wall time of this run (a resumed run that must finish
     inside a time budget still ends at a low rate).
     Returns the bookkeeping dict (epoch, step, wall_s, history, done).
     """
     CKPT_DIR.mkdir(parents=True, exist_ok=True)
     path = CKPT_DIR / f"{name}.pt"
-    weights = WEIGHTS_DIR / f"{name}.fp16.pt"
+    weights = weights_dir / f"{name}.fp16.pt"
     opt = torch.optim.AdamW(
         [p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=1e-4
     )
