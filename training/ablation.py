@@ -138,7 +138,14 @@ def score_variant(
 
 def run_score(a: argparse.Namespace) -> None:
     torch.set_num_threads(a.threads)
-    out: dict[str, object] = {"data": a.data, "split": a.split, "variants": {}}
+    out: dict[str, object] = {
+        "data": a.data,
+        "split": a.split,
+        "command": "python -m training.ablation train --variant {imagenet,scratch} --minutes "
+        f"{a.train_minutes:g} (side by side), then python -m training.ablation score "
+        f"--max-crops {a.max_crops}",
+        "variants": {},
+    }
     for split in a.split:
         ds = pose_set(a.data, split, augment=False)
         for variant in VARIANTS:
@@ -174,6 +181,7 @@ def main(argv: list[str] | None = None) -> None:
     sc.add_argument("--max-crops", type=int, default=1500)
     sc.add_argument("--threads", type=int, default=1)
     sc.add_argument("--out", default="training/evals/ablation_kp2d.json")
+    sc.add_argument("--train-minutes", type=float, default=25.0, help="for the record only")
     a = ap.parse_args(argv)
     if a.cmd == "train":
         run_train(a)

@@ -127,7 +127,8 @@ ROUNDS = {
         "--anneal-minutes 74 --threads 1 --resume`; round 5 the same on `--split train_dense "
         "--split train_photo` with `--lr 5e-4 --max-minutes 35 --anneal-minutes 34`; round 6 "
         "the same with `--lr 3e-4 --max-minutes 40 --anneal-minutes 39` (side by side with kp2d "
-        "r6 and dense r1)"
+        "r6 and dense r1); round 7 on `--data training/data/lmo_v3 --split train_pbr` with "
+        "`--lr 3e-4 --max-minutes 45 --anneal-minutes 44` (side by side with kp2d r7)"
     ),
     "lmo-kp2d": (
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "
@@ -135,7 +136,9 @@ ROUNDS = {
         "--anneal-minutes 94 --threads 1 --resume`; round 5 the same with `--lr 5e-4 "
         "--max-minutes 125 --anneal-minutes 124` (it shared the two cores with pvnet r1 and "
         "nocs r1); round 6 the same with `--lr 4e-4 --max-minutes 140 --anneal-minutes 139` "
-        "(beside detector r6, dense r1 and nocs r2)"
+        "(beside detector r6, dense r1 and nocs r2); round 7 on `--data training/data/lmo_v3 "
+        "--split train_pbr` with `--lr 3e-4`: one epoch (15 min) before a machine restart, "
+        "then `--max-minutes 80 --anneal-minutes 79` from that epoch's weights"
     ),
     "lmo-pvnet": (
         "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
@@ -148,7 +151,8 @@ ROUNDS = {
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`); round 2 the same with `--lr 5e-4 --max-minutes "
-        "90 --anneal-minutes 89`"
+        "90 --anneal-minutes 89`; round 3 on `--data training/data/lmo_v3 --split train_pbr` "
+        "with `--lr 3e-4 --max-minutes 30 --anneal-minutes 29` (after detector r7)"
     ),
     "lmo-dense": (
         "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "
@@ -163,6 +167,20 @@ DATA_V2 = (
     "seed 10) and `train_photo` (2400 frames, dense clutter, 60% of the table surfaces and "
     "backgrounds cut from real photographs, seed 20); all"
 )
+
+DATA_V3 = (
+    "; the last round on `training/data/lmo_v3` `train_pbr` (5000 frames, seed 30, physically "
+    "based shading with image-based light from the training photographs, visible distractors, "
+    "dense clutter)"
+)
+
+
+def data_line(rec: dict, data_note: str) -> str:
+    """Where the model's training frames came from, every round."""
+    if not _pretrained(rec):
+        return data_note
+    return DATA_V2 + (DATA_V3 if str(rec.get("data", "")).endswith("lmo_v3") else "")
+
 
 SOURCES = [
     "## Sources and licences",
@@ -211,8 +229,41 @@ def _pretrained(rec: dict) -> bool:
     return str(rec.get("arch", "")).startswith("mobilenetv2")
 
 
-def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: str) -> str:
-    """The card's markdown; ``evals``: (title, what the split is, evaluate.py's JSON) each."""
+def ablation_section(ab: dict) -> list[str]:
+    """The backbone ablation (``training/ablation.py score``'s JSON) as a card section."""
+    lines = [
+        "## Backbone ablation",
+        "",
+        "The same network, data (`train_pbr` of lmo_v3), seed, learning rate and wall-time "
+        "budget, started from ImageNet MobileNetV2 weights (stride-2..8 layers frozen, as "
+        "shipped) or from random weights (every layer trained); both trained side by side, one "
+        "core each, on a machine shared with two other trainings. Scored on the ground-truth "
+        "boxes of held-out frames (no detector): the keypoints' mean image-pixel error and "
+        "ADD(-S) < 0.1 d of the service's PnP on them.",
+        "",
+        "| split | start | steps | minutes | keypoint error, median px | within 5 px | PnP "
+        "ADD(-S) < 0.1 d |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for variant, splits in ab["variants"].items():
+        for split, f in splits.items():
+            lines.append(
+                f"| {split} | {variant} | {f['steps']} | {f['train_minutes']:.0f} | "
+                f"{f['kp_error_px_median']:.1f} | {f['kp_within_5px']:.1f}% | "
+                f"{f['add_s_01d']:.1f}% |"
+            )
+    return [*lines, "", f"Command: `{ab.get('command', 'python -m training.ablation')}`.", ""]
+
+
+def card(
+    name: str,
+    rec: dict,
+    evals: list[tuple[str, str, dict]],
+    data_note: str,
+    ablation: dict | None = None,
+) -> str:
+    """The card's markdown; ``evals``: (title, what the split is, evaluate.py's JSON) each;
+    ``ablation``: the backbone ablation's figures, when there are any for this model."""
     ms = rec["ort_ms"]
     lines = [
         f"# {name}",
@@ -239,8 +290,8 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         "## Training",
         "",
         f"- Data: synthetic RGB-D frames of `training/generate.py` "
-        f"({DATA_V2 if _pretrained(rec) else data_note}); "
-        f"{rec.get('frames', '?')} frames"
+        f"({data_line(rec, data_note)}); "
+        f"{rec.get('frames', '?')} frames in the last round"
         + (f", {rec['crops']} object crops" if "crops" in rec else "")
         + f", seed {rec.get('seed', 0)}, batch {rec.get('batch', '?')}.",
         f"- Epochs: {rec['epochs']}; wall time {rec['wall_s'] / 60:.0f} min on 1-2 shared CPU "
@@ -271,6 +322,7 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
         "|---|---|---|",
         f"| {ms['1']:.1f} ms | {ms['8']:.1f} ms | {ms['32']:.1f} ms |",
         "",
+        *(ablation_section(ablation) if ablation else []),
         "## Accuracy",
         "",
     ]
@@ -307,6 +359,7 @@ def card(name: str, rec: dict, evals: list[tuple[str, str, dict]], data_note: st
     return "\n".join(lines) + "\n"
 
 
+ABLATION = {"lmo-kp2d": "ablation_kp2d.json"}  # training/ablation.py's records
 EVALS = (
     (
         "eval_v3_test_dense.json",
@@ -370,7 +423,9 @@ def main(argv: list[str] | None = None) -> None:
             continue
         rec = json.loads(rec_path.read_text())
         out = Path(a.store) / "models" / name / "MODEL_CARD.md"
-        out.write_text(card(name, rec, evals, a.data_note))
+        ab_path = record_path(ABLATION[name]) if name in ABLATION else None
+        ablation = json.loads(ab_path.read_text()) if ab_path else None
+        out.write_text(card(name, rec, evals, a.data_note, ablation))
         print(out)
 
 
