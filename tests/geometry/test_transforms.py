@@ -9,12 +9,12 @@ from scipy.spatial.transform import Rotation
 
 from service.errors import DegenerateInput, ShapeError
 from service.geometry.transforms import (
+    as_rotation,
     box_keypoints_mm,
     compose_poses,
     cuboid_corners_mm,
     invert_pose,
     matrix_from_quat_xyzw,
-    as_rotation,
     project_points,
     project_points_unchecked,
     quat_xyzw_from_matrix,
