@@ -26,25 +26,26 @@ EXAMPLES = ROOT / "examples"
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
-# diameter (no pose: infinite). As shipped (detector round 6) they get 3/20, median 0.54 d
-# (lmo-rgb: kp2d round 6), 1/20, 0.93 d (lmo-pvnet, round 1), 15/20, 0.013 d (lmo-rgbd: lmo-nocs
-# round 2 + ICP), 8/20, 0.18 d (lmo-kp3d) and 15/20, 0.018 d (lmo-dense round 1 + ICP); the bars
-# leave one instance of slack (none where that would leave no bar) and ~25% on the median for
-# other CPUs' floating point. Four frames are a small sample: the 150-frame test splits in the
-# model cards are the figures.
+# diameter (no pose: infinite). As shipped (detector round 7) they get 3/20, median 0.57 d
+# (lmo-rgb: kp2d round 7), 1/20, 1.71 d (lmo-pvnet, round 1; 0.93 d behind detector round 6),
+# 17/20, 0.008 d (lmo-rgbd: lmo-nocs round 3 + ICP), 9/20, 0.13 d (lmo-kp3d) and 14/20,
+# 0.022 d (lmo-dense round 1 + ICP; 15/20 behind detector round 6, while on the 150-frame
+# splits it gained 1-2 points with the new detector); the bars leave one instance of slack
+# (none where that would leave no bar) and ~25% on the median for other CPUs' floating point.
+# Four frames are a small sample: the 150-frame test splits in the model cards are the figures.
 MIN_FOUND = {
     "lmo-rgb": 0.10,
     "lmo-pvnet": 0.05,
-    "lmo-rgbd": 0.70,
-    "lmo-kp3d": 0.35,
-    "lmo-dense": 0.70,
+    "lmo-rgbd": 0.80,
+    "lmo-kp3d": 0.40,
+    "lmo-dense": 0.65,
 }
 MAX_MEDIAN = {
-    "lmo-rgb": 0.68,
-    "lmo-pvnet": 1.2,
-    "lmo-rgbd": 0.02,
-    "lmo-kp3d": 0.23,
-    "lmo-dense": 0.025,
+    "lmo-rgb": 0.7,
+    "lmo-pvnet": 2.1,
+    "lmo-rgbd": 0.01,
+    "lmo-kp3d": 0.16,
+    "lmo-dense": 0.028,
 }
 
 
