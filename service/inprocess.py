@@ -83,6 +83,9 @@ class InProcessPipeline:
         return self._call(self.pipeline.estimate(built.query)), built.decode_ms
 
     def close(self) -> None:
+        """Stop the runtime and its loop; the object (its models) can then be freed: the exit
+        hook, which would hold it to the end of the process, is dropped."""
+        atexit.unregister(self.close)
         if self._loop.is_running():
             self._call(self.runtime.stop())
             self._loop.call_soon_threadsafe(self._loop.stop)

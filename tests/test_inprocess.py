@@ -4,8 +4,10 @@ same query as an HTTP request for the same bytes."""
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import time
+import weakref
 from collections.abc import Iterator
 
 import numpy as np
@@ -40,6 +42,17 @@ def test_inprocess_pipeline_closes_cleanly(scenario: Scenario) -> None:
     result, decode_ms = p.estimate_bytes(scenario.rgb_png, None, scenario.camera)
     assert len(result.poses) == 1 and decode_ms > 0
     p.close()
+
+
+def test_a_closed_pipeline_is_freed(scenario: Scenario) -> None:
+    """Its models go with it: an evaluation of seven pipelines in turn used to keep all seven
+    runtimes (the exit hook held them) and grew past 12 GB."""
+    p = InProcessPipeline(scenario.store, None, onnx={"intra_op_threads": 1})
+    ref = weakref.ref(p)
+    p.close()
+    del p
+    gc.collect()
+    assert ref() is None
 
 
 def test_inprocess_checks_the_http_limits(inprocess: InProcessPipeline, scenario: Scenario) -> None:
