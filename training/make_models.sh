@@ -40,6 +40,7 @@
 #                 machine restart, resumed from that epoch's committed weights)
 #   detector r7   train_pbr, lr 3e-4, 45 min (resumed from r6; side by side with kp2d r7)
 #   nocs r3       train_pbr, lr 3e-4, 30 min (resumed from r2; after detector r7)
+#   pvnet r2      train_pbr, lr 5e-4, 30 min (resumed from r1; after the three above)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -126,6 +127,7 @@ wait
 DATA=$V3 round kp2d r7 80 3e-4 train_pbr &
 { DATA=$V3 round detector r7 45 3e-4 train_pbr && DATA=$V3 round nocs r3 30 3e-4 train_pbr; } &
 wait
+DATA=$V3 round pvnet r2 30 5e-4 train_pbr
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

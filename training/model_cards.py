@@ -144,7 +144,8 @@ ROUNDS = {
         "round 1 `python -m training.train_pose --kind pvnet --data training/data/lmo_v2 "
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 100 --anneal-minutes 99 --threads 1 --resume` (starts from "
-        "`training/weights/lmo-kp2d.fp16.pt`)"
+        "`training/weights/lmo-kp2d.fp16.pt`); round 2 on `--data training/data/lmo_v3 --split "
+        "train_pbr` with `--lr 5e-4 --max-minutes 30 --anneal-minutes 29`"
     ),
     "lmo-nocs": (
         "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "

@@ -27,7 +27,7 @@ FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
 # diameter (no pose: infinite). As shipped (detector round 7) they get 3/20, median 0.57 d
-# (lmo-rgb: kp2d round 7), 1/20, 1.71 d (lmo-pvnet, round 1; 0.93 d behind detector round 6),
+# (lmo-rgb: kp2d round 7), 2/20, 1.27 d (lmo-pvnet, round 2),
 # 17/20, 0.008 d (lmo-rgbd: lmo-nocs round 3 + ICP), 9/20, 0.13 d (lmo-kp3d) and 14/20,
 # 0.022 d (lmo-dense round 1 + ICP; 15/20 behind detector round 6, while on the 150-frame
 # splits it gained 1-2 points with the new detector); the bars leave one instance of slack
@@ -42,7 +42,7 @@ MIN_FOUND = {
 }
 MAX_MEDIAN = {
     "lmo-rgb": 0.7,
-    "lmo-pvnet": 2.1,
+    "lmo-pvnet": 1.6,
     "lmo-rgbd": 0.01,
     "lmo-kp3d": 0.16,
     "lmo-dense": 0.028,
