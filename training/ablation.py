@@ -28,6 +28,7 @@ import torch
 from service.errors import GeometryError
 from service.geometry.metrics import add_or_adds
 from service.geometry.pnp import solve_pnp_ransac
+from service.geometry.symmetries import has_symmetries
 from service.pipeline.preprocess import crop_window
 from training.crops import xyxy_from_xywh
 from training.datasets import Cache, PoseSet, build_cache
@@ -91,10 +92,7 @@ def score_variant(
     models come from ``lmo_dir`` (``training.lmo``'s default when None)."""
     info = models_info(lmo_dir)
     pts = {o: load_mesh(o, lmo_dir, sub="models_eval").vertices_mm for o in OBJ_IDS}
-    symmetric = {
-        o: bool(info[o].get("symmetries_discrete") or info[o].get("symmetries_continuous"))
-        for o in OBJ_IDS
-    }
+    symmetric = {o: has_symmetries(info[o]) for o in OBJ_IDS}
     n = min(len(ds), max_crops)
     errs, hits, solved = [], [], 0
     model.eval()

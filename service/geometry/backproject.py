@@ -24,12 +24,13 @@ _PIXEL = np.dtype((np.void, 8))  # one pixel's 2 int32 as a single item
 __all__ = [
     "backproject_depth",
     "backproject_depth_with_pixels",
+    "box_pixel_window",
     "sample_indices",
     "sample_points",
 ]
 
 
-def _window(
+def box_pixel_window(
     shape: tuple[int, int], box_xyxy: Sequence[float] | ArrayLike | None
 ) -> tuple[int, int, int, int]:
     """The integer pixel window ``(x0, y0, x1, y1)`` (ends exclusive) of a box, clipped."""
@@ -97,7 +98,7 @@ def _backproject(
     if not (np.isfinite(depth_scale_mm) and depth_scale_mm > 0):
         raise DepthError("depth_scale_mm must be a positive number", field="depth_scale_mm")
     Km = as_intrinsics(K)
-    x0, y0, x1, y1 = _window(d.shape, box_xyxy)
+    x0, y0, x1, y1 = box_pixel_window(d.shape, box_xyxy)
     win = d[y0:y1, x0:x1]
     h, w = win.shape
     scale_m = np.float32(depth_scale_mm / 1000.0)

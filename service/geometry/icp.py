@@ -139,12 +139,7 @@ def refine_icp(
     if normals_model is None:
         Nm = estimate_normals(Pm)
     else:
-        Nm = as_points(normals_model, 3, "normals_model")
-        if Nm.shape[0] != Pm.shape[0]:
-            raise ShapeError(
-                f"normals_model has {Nm.shape[0]} rows but pts_model_mm has {Pm.shape[0]}",
-                field="normals_model",
-            )
+        Nm = _as_normals(normals_model, Pm)
     tree = cKDTree(Po)
     # Coarse to fine: iterate on an evenly strided subset of a large model until the updates get
     # small, then on every point; the nearest-neighbour queries are most of the cost, and once
@@ -247,12 +242,7 @@ def refine_icp_depth(
         SolverFailed: fewer than 3 correspondences within ``max_distance_mm`` at some iteration.
     """
     Pm = as_points(pts_model_mm, 3, "pts_model_mm")
-    Nm = as_points(normals_model, 3, "normals_model")
-    if Nm.shape[0] != Pm.shape[0]:
-        raise ShapeError(
-            f"normals_model has {Nm.shape[0]} rows but pts_model_mm has {Pm.shape[0]}",
-            field="normals_model",
-        )
+    Nm = _as_normals(normals_model, Pm)
     D = np.asarray(depth_mm)
     if D.ndim != 2 or D.shape[0] < 2 or D.shape[1] < 2:
         raise ShapeError(f"depth_mm must be (H, W), got shape {D.shape}", field="depth")
@@ -410,6 +400,18 @@ class _NearestCache:
         for j in range(1, self._k):
             nearest2 = np.minimum(nearest2, d2[:, j])
         return np.sqrt(nearest2), partners
+
+
+def _as_normals(normals_model: ArrayLike, Pm: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``normals_model`` as (M, 3) float64, one row per model point of ``Pm`` (ShapeError
+    otherwise)."""
+    Nm = as_points(normals_model, 3, "normals_model")
+    if Nm.shape[0] != Pm.shape[0]:
+        raise ShapeError(
+            f"normals_model has {Nm.shape[0]} rows but pts_model_mm has {Pm.shape[0]}",
+            field="normals_model",
+        )
+    return Nm
 
 
 def _check_params(max_distance_mm: float, iterations: int, trim_fraction: float) -> None:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.errors import DegenerateInput
+from service.geometry.backproject import box_pixel_window
 from service.geometry.icp import refine_icp_depth
 from service.geometry.normals import estimate_normals
 
@@ -63,11 +64,9 @@ def box_depth_view(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The depth inside a detection box (grown by ``pad_px``, clipped to the image) as a view,
     and the intrinsics of that window (the principal point moved by its corner)."""
-    h, w = depth_mm.shape
-    x0 = int(np.clip(np.floor(box_xyxy[0]) - pad_px, 0, w))
-    y0 = int(np.clip(np.floor(box_xyxy[1]) - pad_px, 0, h))
-    x1 = int(np.clip(np.ceil(box_xyxy[2]) + pad_px, x0, w))
-    y1 = int(np.clip(np.ceil(box_xyxy[3]) + pad_px, y0, h))
+    b = box_xyxy
+    grown = (b[0] - pad_px, b[1] - pad_px, b[2] + pad_px, b[3] + pad_px)
+    x0, y0, x1, y1 = box_pixel_window(depth_mm.shape, grown)
     Kw = np.array(K, dtype=np.float64, copy=True)
     Kw[0, 2] -= x0
     Kw[1, 2] -= y0
