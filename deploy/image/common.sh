@@ -55,6 +55,19 @@ select_engine() {
     "$ENGINE" info >/dev/null 2>&1 || skip "'$ENGINE info' fails: the engine cannot run here"
 }
 
+# Sets INIT_ARGS: --init where the engine has its init binary (podman's is catatonit, a package
+# that a --no-install-recommends podman lacks; installed with apt when root), else nothing: the
+# service handles SIGTERM itself as PID 1 and starts no child processes to reap.
+select_init() {
+    INIT_ARGS=(--init)
+    [ "$ENGINE" = podman ] || return 0
+    local binary=/usr/libexec/podman/catatonit # podman's default init_path
+    [ -x "$binary" ] && return 0
+    _apt_install catatonit && [ -x "$binary" ] && return 0
+    log "podman has no init binary (catatonit) and apt could not install it: running without --init"
+    INIT_ARGS=()
+}
+
 image_exists() { "$ENGINE" image inspect "$1" >/dev/null 2>&1; }
 
 image_size_mb() {

@@ -24,13 +24,14 @@ finish() {
 trap finish EXIT
 
 select_engine
+select_init
 command -v curl >/dev/null || skip "curl is not installed"
 "$IMAGE_DIR/build.sh"
 
 PORT="$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')"
 BASE_URL="http://127.0.0.1:$PORT"
 started="$(now)"
-CONTAINER="$("$ENGINE" run --detach --init --cpus 2 --memory 4g -p "127.0.0.1:$PORT:8080" \
+CONTAINER="$("$ENGINE" run --detach "${INIT_ARGS[@]}" --cpus 2 --memory 4g -p "127.0.0.1:$PORT:8080" \
     --read-only --tmpfs /tmp "$IMAGE" 2>"$RESPONSE")" || { cat "$RESPONSE" >&2; exit 1; }
 # podman without systemd cannot time the HEALTHCHECK (it is run once by hand below)
 grep -v 'systemd connection' "$RESPONSE" >&2 || true
