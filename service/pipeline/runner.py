@@ -252,7 +252,7 @@ class PosePipeline:
                 t1 = time.perf_counter()
                 try:
                     ref = refine_with_depth(
-                        obj.pts_obj_mm.astype(np.float64),
+                        obj.pts_obj_mm,
                         q.depth_mm,
                         crop.box,
                         R,

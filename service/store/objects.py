@@ -25,7 +25,7 @@ class ObjectModel:
     keypoints_mm: np.ndarray  # (K, 3) float64
     symmetries_discrete: tuple[np.ndarray, ...]  # each (4, 4), translation in mm
     symmetries_continuous: tuple[dict[str, list[float]], ...]
-    pts_obj_mm: np.ndarray | None = field(default=None, repr=False)  # (P, 3) float32
+    pts_obj_mm: np.ndarray | None = field(default=None, repr=False)  # (P, 3) float64
     # unit normals of pts_obj_mm (P, 3) float64, estimated once at load for point-to-plane ICP
     normals_obj: np.ndarray | None = field(default=None, repr=False)
     max_instances: int | None = None  # how many can be in one image (None: any number)
@@ -96,7 +96,7 @@ def load_object_set(folder: Path) -> ObjectSet:
         if entry.points is not None:
             pts_path = folder / entry.points
             try:
-                pts = np.load(pts_path, allow_pickle=False).astype(np.float32)
+                pts = np.load(pts_path, allow_pickle=False).astype(np.float64)
             except (OSError, ValueError) as exc:
                 raise ManifestError(
                     f"cannot read point sample {pts_path} ({exc})",
@@ -123,7 +123,7 @@ def load_object_set(folder: Path) -> ObjectSet:
                 for s in entry.symmetries_continuous
             ),
             pts_obj_mm=pts,
-            normals_obj=None if pts is None else estimate_normals(pts.astype(np.float64)),
+            normals_obj=None if pts is None else estimate_normals(pts),
             max_instances=entry.max_instances,
             scale_axis=(
                 "xyz".index(entry.category_level.scale_axis)
