@@ -83,7 +83,7 @@ def decode_rgb(data: bytes, *, field: str = "rgb", max_pixels: int) -> np.ndarra
         raise ImageDecodeError(
             f"{field}: decoded to {bgr.dtype} {bgr.shape}, expected 8-bit colour", field=field
         )
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
 def decode_depth(
