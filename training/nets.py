@@ -89,8 +89,8 @@ class Detector(nn.Module):
         outs = []
         for raw, s in zip(self.forward_raw(x), self.strides, strict=True):
             B, _, h, w = raw.shape
-            gy = torch.arange(h, dtype=raw.dtype).view(1, h, 1).expand(1, h, w)
-            gx = torch.arange(w, dtype=raw.dtype).view(1, 1, w).expand(1, h, w)
+            gy = torch.arange(h, dtype=raw.dtype, device=raw.device).view(1, h, 1).expand(1, h, w)
+            gx = torch.arange(w, dtype=raw.dtype, device=raw.device).view(1, 1, w).expand(1, h, w)
             cls = torch.sigmoid(raw[:, : self.c])
             d = raw[:, self.c :]
             cx = (gx + 0.5 + d[:, 0]) * s
@@ -467,7 +467,7 @@ class Keypoints3D(nn.Module):
         logits = self.weight(h) + F.logsigmoid(seg).unsqueeze(1)
         conf = torch.sigmoid(self.conf(gf)).view(B, self.c, self.k)
         if cls is not None:
-            rows = torch.arange(B)
+            rows = torch.arange(B, device=image.device)
             off, logits, conf = off[rows, cls, None], logits[rows, cls, None], conf[rows, cls, None]
         votes = points.view(B, 1, 1, N, 3) + off.permute(0, 1, 2, 4, 3) * 0.1
         wts = torch.softmax(logits, 2)

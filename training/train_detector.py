@@ -40,7 +40,7 @@ def build_targets(
     best = np.zeros((B, h, w), np.float32)
     gy, gx = np.mgrid[0:h, 0:w].astype(np.float32)
     for b, bx in enumerate(boxes):
-        for cls, x0, y0, x1, y1 in bx.numpy():
+        for cls, x0, y0, x1, y1 in bx.cpu().numpy():
             bw, bh = x1 - x0, y1 - y0
             if not (size_range[0] <= max(bw, bh) < size_range[1]):
                 continue
@@ -75,13 +75,13 @@ def focal_loss(logits: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
 def detector_loss(model: Detector, batch: tuple) -> tuple[torch.Tensor, dict[str, float]]:
     images, boxes = batch
     raws = model.forward_raw(images)
-    total_cls = torch.zeros(())
-    total_box = torch.zeros(())
+    total_cls = torch.zeros((), device=images.device)
+    total_box = torch.zeros((), device=images.device)
     n_pos = 0.0
     C = model.c
     for raw, s, rng in zip(raws, model.strides, HEAD_RANGES, strict=True):
         heat, reg, wt = build_targets(boxes, tuple(images.shape[-2:]), s, rng, C)
-        heat_t, reg_t, wt_t = torch.from_numpy(heat), torch.from_numpy(reg), torch.from_numpy(wt)
+        heat_t, reg_t, wt_t = (torch.from_numpy(a).to(raw.device) for a in (heat, reg, wt))
         n_pos += float((heat >= 1.0).sum())
         total_cls = total_cls + focal_loss(raw[:, :C], heat_t)
         l1 = F.smooth_l1_loss(raw[:, C:], reg_t, reduction="none", beta=0.1).sum(1)
@@ -122,7 +122,7 @@ def main(argv: list[str] | None = None) -> None:
     train(
         "lmo-detector",
         model,
-        epoch_loader(parts, a.batch, a.seed, collate_detector),
+        epoch_loader(parts, a.batch, a.seed, collate_detector, workers=a.workers),
         detector_loss,
         a.epochs,
         a.lr,
@@ -130,6 +130,8 @@ def main(argv: list[str] | None = None) -> None:
         a.resume,
         frames // a.batch,
         anneal_minutes=a.anneal_minutes,
+        device=a.device,
+        amp=a.amp,
         extra={
             "arch": a.arch,
             "width": model.width,

@@ -99,7 +99,7 @@ DENSE_CONF_W = 0.015
 
 
 def _rows(x: torch.Tensor, cls: torch.Tensor) -> torch.Tensor:
-    return x[torch.arange(len(cls)), cls]
+    return x[torch.arange(len(cls), device=cls.device), cls]
 
 
 def _nearer_target(kp: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -237,7 +237,7 @@ def dense_loss(model: MobileDensePose, batch: dict) -> tuple[torch.Tensor, dict[
     l_seg = F.binary_cross_entropy_with_logits(seg, on)
     with torch.no_grad():
         best = (conf * on).argmax(1)  # the pose the service keeps: the most confident point's
-        err_best = dist[torch.arange(len(cls)), best]
+        err_best = dist[torch.arange(len(cls), device=best.device), best]
         has = on.sum(1) > 0
         err_mm = 1000.0 * ((dist * on).sum() / n_on).item()
         best_mm = 1000.0 * (err_best[has].mean().item() if bool(has.any()) else 0.0)
@@ -334,7 +334,7 @@ def main(argv: list[str] | None = None) -> None:
     train(
         cfg["name"],
         model,
-        epoch_loader(parts, a.batch, a.seed),
+        epoch_loader(parts, a.batch, a.seed, workers=a.workers),
         loss_fn,
         a.epochs,
         a.lr,
@@ -342,6 +342,8 @@ def main(argv: list[str] | None = None) -> None:
         a.resume,
         crops // a.batch,
         anneal_minutes=a.anneal_minutes,
+        device=a.device,
+        amp=a.amp,
         extra={
             **cfg,
             "frames": sum(len(p.c.rgb) for p in parts),

@@ -5,6 +5,10 @@ Two files per model: ``CKPT_DIR/<name>.pt`` (weights + optimiser, gitignored) an
 ``WEIGHTS_DIR/<name>.fp16.pt`` (fp16 weights + bookkeeping, small enough to commit). A run with
 ``--resume`` continues from the first, else from the second (a fresh clone: the optimiser
 restarts, the weights and the epoch count carry on).
+
+``--device cuda`` trains on a GPU (``--workers`` processes prepare the batches, ``--amp`` runs
+the forward pass in bfloat16); checkpoints are written from the same state either way, so a
+round trained on a GPU resumes on the CPU and the other way round (training/gpu_round.sh).
 """
 
 from __future__ import annotations
@@ -44,29 +48,58 @@ def add_common_args(ap: argparse.ArgumentParser, *, epochs: int, batch: int) -> 
         help="cosine learning rate over this much wall time instead of the epochs",
     )
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--device", default="cpu", help="torch device: cpu, cuda, cuda:1, ...")
+    ap.add_argument(
+        "--workers", type=int, default=0, help="DataLoader worker processes (0: in the trainer)"
+    )
+    ap.add_argument(
+        "--amp", action="store_true", help="bfloat16 autocast on a CUDA device (ignored on CPU)"
+    )
 
 
 def epoch_loader(
-    parts: list, batch: int, seed: int, collate: Callable | None = None
+    parts: list, batch: int, seed: int, collate: Callable | None = None, workers: int = 0
 ) -> Callable[[int], DataLoader]:
     """``epoch -> DataLoader`` over the concatenated ``parts``, shuffled by (seed, epoch); each
-    part sees the epoch (its augmentation is seeded by it)."""
+    part sees the epoch (its augmentation is seeded by it and the item's index, so ``workers``
+    processes give the same batches as none)."""
     ds: Dataset = torch.utils.data.ConcatDataset(parts)
 
     def loader(epoch: int) -> DataLoader:
         for p in parts:
-            p.epoch = epoch
+            p.epoch = epoch  # set before the workers start: they inherit it
         g = torch.Generator().manual_seed(seed * 1000 + epoch)
         return DataLoader(
-            ds, batch_size=batch, shuffle=True, drop_last=True, collate_fn=collate, generator=g
+            ds,
+            batch_size=batch,
+            shuffle=True,
+            drop_last=True,
+            collate_fn=collate,
+            generator=g,
+            num_workers=workers,
+            prefetch_factor=4 if workers else None,
         )
 
     return loader
 
 
+def to_device(batch: object, device: torch.device) -> object:
+    """``batch`` with every tensor in it (nested in tuples, lists and dicts) on ``device``; other
+    values (numpy boxes, numbers) as they are."""
+    if isinstance(batch, torch.Tensor):
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, dict):
+        return {k: to_device(v, device) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(to_device(v, device) for v in batch)
+    return batch
+
+
 def save_weights(path: Path, model: nn.Module, state: dict, extra: dict) -> None:
     """fp16 weights (integer buffers as they are) with the bookkeeping, for committing."""
-    half = {k: (v.half() if v.is_floating_point() else v) for k, v in model.state_dict().items()}
+    half = {
+        k: (v.half() if v.is_floating_point() else v).cpu() for k, v in model.state_dict().items()
+    }
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp")
     torch.save(
@@ -105,6 +138,8 @@ def train(
     extra: dict | None = None,
     anneal_minutes: float | None = None,
     weights_dir: Path = WEIGHTS_DIR,
+    device: str = "cpu",
+    amp: bool = False,
 ) -> dict:
     """Train until ``epochs`` are done or ``max_minutes`` pass; save ``CKPT_DIR/name.pt``.
 
@@ -112,8 +147,13 @@ def train(
     told otherwise). The learning rate follows a cosine from ``lr`` over all ``epochs``, or, with
     ``anneal_minutes``, over that much wall time of this run (a resumed run that must finish
     inside a time budget still ends at a low rate).
+    The model trains on ``device``; ``amp`` runs the forward pass and loss under bfloat16
+    autocast there (CUDA only).
     Returns the bookkeeping dict (epoch, step, wall_s, history, done).
     """
+    dev = torch.device(device)
+    model.to(dev)  # before the optimiser and the resume: its state follows the parameters
+    autocast = amp and dev.type == "cuda"
     CKPT_DIR.mkdir(parents=True, exist_ok=True)
     path = CKPT_DIR / f"{name}.pt"
     weights = weights_dir / f"{name}.fp16.pt"
@@ -154,7 +194,8 @@ def train(
             run_step += 1
             for g in opt.param_groups:
                 g["lr"] = lr * warm * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * frac)))
-            loss, parts = loss_fn(model, batch)
+            with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=autocast):
+                loss, parts = loss_fn(model, to_device(batch, dev))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 10.0)
