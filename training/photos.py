@@ -15,6 +15,7 @@ never occur in training.
 
 from __future__ import annotations
 
+import os
 from functools import cache
 from pathlib import Path
 
@@ -46,9 +47,15 @@ SHIFT = {
     "gnome": ("wood-d",),
 }
 MAX_SIDE = 1024  # photos are kept downscaled in memory
+# a folder written by export_pool (<source>/<name>.jpg) read instead of the installed packages:
+# the photos travel to a machine without them (training/gpu_prep.sh)
+PHOTOS_DIR_ENV = "SEXTANT_PHOTOS_DIR"
 
 
 def _path(source: str, name: str) -> Path:
+    root = os.environ.get(PHOTOS_DIR_ENV)
+    if root:  # a copy made by export_pool, on a machine without the packages
+        return Path(root) / source / f"{name}.jpg"
     if source == "mate":
         return MATE / f"{name}.jpg"
     if source == "gnome":
@@ -79,6 +86,38 @@ def load_pool(pool: str) -> tuple[np.ndarray, ...]:
             bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
         out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
     return tuple(out)
+
+
+def export_pool(pool: str, out_dir: str | Path, quality: int = 95) -> list[Path]:
+    """Write the installed photos of ``pool`` as ``out_dir/<source>/<name>.jpg``, downscaled
+    as :func:`load_pool` keeps them, for ``$SEXTANT_PHOTOS_DIR``; returns the files written."""
+    table = {"train": TRAIN, "shift": SHIFT}[pool]
+    written = []
+    for source, names in table.items():
+        for name in names:
+            path = _path(source, name)
+            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.exists() else None
+            if bgr is None:
+                continue
+            s = MAX_SIDE / max(bgr.shape[:2])
+            if s < 1:
+                bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+            out = Path(out_dir) / source / f"{name}.jpg"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            cv2.imwrite(str(out), bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
+            written.append(out)
+    return written
+
+
+def main(argv: list[str] | None = None) -> None:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Copy a photo pool for $SEXTANT_PHOTOS_DIR")
+    ap.add_argument("--pool", choices=("train", "shift"), default="train")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args(argv)
+    files = export_pool(a.pool, a.out)
+    print(f"{len(files)} photos of the {a.pool} pool in {a.out}")
 
 
 def random_crop(
@@ -115,3 +154,7 @@ def photo_background(
     if not photos:
         return None
     return random_crop(rng, photos[int(rng.integers(len(photos)))], (width, height), 0.4)
+
+
+if __name__ == "__main__":
+    main()

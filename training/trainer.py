@@ -3,8 +3,8 @@ a wall-time limit (so `make models` can be split over several sessions).
 
 Two files per model: ``CKPT_DIR/<name>.pt`` (weights + optimiser, gitignored) and
 ``WEIGHTS_DIR/<name>.fp16.pt`` (fp16 weights + bookkeeping, small enough to commit). A run with
-``--resume`` continues from the first, else from the second (a fresh clone: the optimiser
-restarts, the weights and the epoch count carry on).
+``--resume`` continues from the first, else (a fresh clone, or weights further on than the
+checkpoint) from the second: the optimiser restarts, the weights and the epoch count carry on.
 
 ``--device cuda`` trains on a GPU (``--workers`` processes prepare the batches, ``--amp`` runs
 the forward pass in bfloat16); checkpoints are written from the same state either way, so a
@@ -125,6 +125,21 @@ def load_checkpoint(path: Path, model: nn.Module, opt: torch.optim.Optimizer | N
     return ck
 
 
+def _steps(path: Path) -> int:
+    return int(torch.load(path, map_location="cpu", weights_only=False).get("step", 0))
+
+
+def resume_source(checkpoint: Path, weights: Path) -> Path:
+    """What a round resumes from: the checkpoint (weights + optimiser), unless the fp16 weights
+    are further on (a round trained elsewhere, e.g. on a GPU machine, whose weights were
+    copied in: training/gpu_round.sh) or it is missing."""
+    if not checkpoint.exists():
+        return weights
+    if weights.exists() and _steps(weights) > _steps(checkpoint):
+        return weights
+    return checkpoint
+
+
 def train(
     name: str,
     model: nn.Module,
@@ -161,7 +176,7 @@ def train(
         [p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=1e-4
     )
     state = {"epoch": 0, "step": 0, "wall_s": 0.0, "history": [], "done": False}
-    source = path if path.exists() else weights
+    source = resume_source(path, weights)
     if resume and source.exists():
         ck = load_checkpoint(source, model, opt if source == path else None)
         state.update({k: ck[k] for k in ("epoch", "step", "wall_s", "history")})

@@ -38,3 +38,31 @@ def test_installed_photos_load_downscaled() -> None:
     pool = photos.load_pool("train")
     assert len(pool) == len(paths)
     assert all(max(p.shape[:2]) <= photos.MAX_SIDE and p.ndim == 3 for p in pool)
+
+
+def test_an_exported_pool_is_read_in_place_of_the_packages(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """export_pool's copy under $SEXTANT_PHOTOS_DIR: what a machine without the packages reads."""
+    import cv2
+
+    rng = np.random.default_rng(2)
+    original = cv2.GaussianBlur(rng.integers(0, 255, (1000, 2048, 3), dtype=np.uint8), (0, 0), 3)
+    (tmp_path / "mate").mkdir()
+    cv2.imwrite(str(tmp_path / "mate" / "Aqua.jpg"), original, [cv2.IMWRITE_JPEG_QUALITY, 98])
+    monkeypatch.setattr(photos, "MATE", tmp_path / "mate")
+    monkeypatch.setattr(photos, "TRAIN", {"mate": ("Aqua", "Missing")})
+    monkeypatch.delenv(photos.PHOTOS_DIR_ENV, raising=False)
+    written = photos.export_pool("train", tmp_path / "copy")
+    assert written == [tmp_path / "copy" / "mate" / "Aqua.jpg"]
+    photos.load_pool.cache_clear()
+    try:
+        expected = photos.load_pool("train")[0]
+        monkeypatch.setenv(photos.PHOTOS_DIR_ENV, str(tmp_path / "copy"))
+        photos.load_pool.cache_clear()
+        assert photos.pool_paths("train") == written
+        copied = photos.load_pool("train")[0]
+    finally:
+        photos.load_pool.cache_clear()
+    assert copied.shape == expected.shape == (500, 1024, 3)
+    assert np.abs(copied.astype(int) - expected).mean() < 2.0

@@ -80,3 +80,15 @@ def test_a_round_saves_cpu_fp16_weights_that_the_next_resumes_from(
     model, second = round_(2)  # resumes from the checkpoint: one more epoch
     assert second["epoch"] == 2 and second["step"] == 4
     assert all(p.device.type == "cpu" for p in model.parameters())
+
+
+def test_a_round_resumes_from_weights_further_on_than_its_checkpoint(tmp_path: Path) -> None:
+    """Weights trained elsewhere (a GPU round) and copied in win over an older checkpoint."""
+    ckpt, weights = tmp_path / "m.pt", tmp_path / "m.fp16.pt"
+    assert trainer.resume_source(ckpt, weights) == weights  # a fresh clone
+    torch.save({"step": 100}, ckpt)
+    assert trainer.resume_source(ckpt, weights) == ckpt
+    torch.save({"step": 100}, weights)  # the same round: the checkpoint has the optimiser
+    assert trainer.resume_source(ckpt, weights) == ckpt
+    torch.save({"step": 5000}, weights)
+    assert trainer.resume_source(ckpt, weights) == weights
