@@ -97,7 +97,9 @@ class Normalisation:
             planes = planes[::-1]
         out = np.empty((3, *rgb_hwc_u8.shape[:2]), dtype=np.float32)
         for plane, table, dst in zip(planes, self._tables, out, strict=True):
-            cv2.LUT(plane, table, dst=dst)
+            got = cv2.LUT(plane, table, dst=dst)
+            if got is not dst and not np.shares_memory(got, dst):  # OpenCV reallocated it
+                dst[...] = got
         return out
 
 
