@@ -207,7 +207,10 @@ def write_manifest(store: Path, name: str) -> Path | None:
         h, w = rec["input_hw"]
         man.update(role="detector", kind="yolov8")
         man["preprocess"] = _preprocess(h, w)
-        man["postprocess"] = {"score_threshold": 0.3, "iou_threshold": 0.5, "max_detections": 100}
+        # 0.2: on validation frames (test_dense 150-249) 0.3 -> 0.2 raised the recall 87.2 ->
+        # 88.5% and lmo-rgbd's ADD(-S) 76.9 -> 77.4, at 0.56 -> 1.12 false boxes per image (the
+        # object set's instance cap bounds them); 0.15 added false boxes only
+        man["postprocess"] = {"score_threshold": 0.2, "iou_threshold": 0.5, "max_detections": 100}
     else:
         s = rec["size"]
         man.update(role="pose", kind=POSE_KINDS[name])

@@ -128,7 +128,9 @@ ROUNDS = {
         "--split train_photo` with `--lr 5e-4 --max-minutes 35 --anneal-minutes 34`; round 6 "
         "the same with `--lr 3e-4 --max-minutes 40 --anneal-minutes 39` (side by side with kp2d "
         "r6 and dense r1); round 7 on `--data training/data/lmo_v3 --split train_pbr` with "
-        "`--lr 3e-4 --max-minutes 45 --anneal-minutes 44` (side by side with kp2d r7)"
+        "`--lr 3e-4 --max-minutes 45 --anneal-minutes 44` (side by side with kp2d r7); round 8 "
+        "the same with `--lr 2e-4` (side by side with a kp2d round 8 that was not shipped); "
+        "served at score threshold 0.2 from round 8 on (0.3 before)"
     ),
     "lmo-kp2d": (
         "round 4 `python -m training.train_pose --kind kp2d --data training/data/lmo_v2 --split "
@@ -153,7 +155,8 @@ ROUNDS = {
         "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`); round 2 the same with `--lr 5e-4 --max-minutes "
         "90 --anneal-minutes 89`; round 3 on `--data training/data/lmo_v3 --split train_pbr` "
-        "with `--lr 3e-4 --max-minutes 30 --anneal-minutes 29` (after detector r7)"
+        "with `--lr 3e-4 --max-minutes 30 --anneal-minutes 29` (after detector r7); round 4 "
+        "the same with `--lr 2e-4 --max-minutes 45 --anneal-minutes 44` (after detector r8)"
     ),
     "lmo-dense": (
         "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "

@@ -26,26 +26,27 @@ EXAMPLES = ROOT / "examples"
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
-# diameter (no pose: infinite). As shipped (detector round 7) they get 3/20, median 0.57 d
-# (lmo-rgb: kp2d round 7), 2/20, 1.27 d (lmo-pvnet, round 2),
-# 17/20, 0.008 d (lmo-rgbd: lmo-nocs round 3 + ICP), 9/20, 0.13 d (lmo-kp3d) and 14/20,
-# 0.022 d (lmo-dense round 1 + ICP; 15/20 behind detector round 6, while on the 150-frame
-# splits it gained 1-2 points with the new detector); the bars leave one instance of slack
-# (none where that would leave no bar) and ~25% on the median for other CPUs' floating point.
+# diameter (no pose: infinite). As shipped (detector round 8 at score threshold 0.2) they
+# get 4/20, median 0.50 d (lmo-rgb: kp2d round 7), 1/20, 1.96 d (lmo-pvnet, round 2: 2/20 at
+# 1.27 d behind detector round 7, while on the 150-frame splits it held 9.0% and rose 7.5 ->
+# 8.2%), 16/20, 0.008 d (lmo-rgbd: lmo-nocs round 4 + ICP; 17/20 with round 3), 9/20, 0.13 d
+# (lmo-kp3d) and 13/20, 0.017 d (lmo-dense round 1 + ICP; 14/20 behind detector round 7);
+# the bars leave one instance of slack (none where that would leave no bar) and ~25% on the
+# median for other CPUs' floating point.
 # Four frames are a small sample: the 150-frame test splits in the model cards are the figures.
 MIN_FOUND = {
-    "lmo-rgb": 0.10,
+    "lmo-rgb": 0.15,
     "lmo-pvnet": 0.05,
-    "lmo-rgbd": 0.80,
+    "lmo-rgbd": 0.75,
     "lmo-kp3d": 0.40,
-    "lmo-dense": 0.65,
+    "lmo-dense": 0.60,
 }
 MAX_MEDIAN = {
-    "lmo-rgb": 0.7,
-    "lmo-pvnet": 1.6,
+    "lmo-rgb": 0.63,
+    "lmo-pvnet": 2.45,
     "lmo-rgbd": 0.01,
     "lmo-kp3d": 0.16,
-    "lmo-dense": 0.028,
+    "lmo-dense": 0.022,
 }
 
 
