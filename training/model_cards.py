@@ -162,7 +162,8 @@ ROUNDS = {
         "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
-        "`training/weights/lmo-nocs.fp16.pt`)"
+        "`training/weights/lmo-nocs.fp16.pt`); round 2 on `--data training/data/lmo_v3 --split "
+        "train_pbr` with `--lr 5e-4 --max-minutes 32 --anneal-minutes 31 --threads 2`"
     ),
 }
 

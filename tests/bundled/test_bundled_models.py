@@ -30,7 +30,8 @@ FOUND_AT = 0.1
 # get 4/20, median 0.50 d (lmo-rgb: kp2d round 7), 1/20, 1.96 d (lmo-pvnet, round 2: 2/20 at
 # 1.27 d behind detector round 7, while on the 150-frame splits it held 9.0% and rose 7.5 ->
 # 8.2%), 16/20, 0.008 d (lmo-rgbd: lmo-nocs round 4 + ICP; 17/20 with round 3), 9/20, 0.13 d
-# (lmo-kp3d) and 13/20, 0.017 d (lmo-dense round 1 + ICP; 14/20 behind detector round 7);
+# (lmo-kp3d) and 13/20, 0.021 d (lmo-dense round 2 + ICP; round 1 had 14/20 behind detector
+# round 7);
 # the bars leave one instance of slack (none where that would leave no bar) and ~25% on the
 # median for other CPUs' floating point.
 # Four frames are a small sample: the 150-frame test splits in the model cards are the figures.
@@ -46,7 +47,7 @@ MAX_MEDIAN = {
     "lmo-pvnet": 2.45,
     "lmo-rgbd": 0.01,
     "lmo-kp3d": 0.16,
-    "lmo-dense": 0.022,
+    "lmo-dense": 0.026,
 }
 
 
