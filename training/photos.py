@@ -76,16 +76,20 @@ def pool_paths(pool: str) -> list[Path]:
 def load_pool(pool: str) -> tuple[np.ndarray, ...]:
     """The pool's photos as uint8 RGB arrays (longest side <= MAX_SIDE); empty when none of
     the packages is installed."""
-    out = []
-    for p in pool_paths(pool):
-        bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if bgr is None:
-            continue
-        s = MAX_SIDE / max(bgr.shape[:2])
-        if s < 1:
-            bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-        out.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-    return tuple(out)
+    photos = (_read_downscaled(p) for p in pool_paths(pool))
+    return tuple(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB) for bgr in photos if bgr is not None)
+
+
+def _read_downscaled(path: Path) -> np.ndarray | None:
+    """The photo at ``path`` as uint8 BGR with its longest side <= MAX_SIDE; None when it is
+    missing or unreadable."""
+    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.exists() else None
+    if bgr is None:
+        return None
+    s = MAX_SIDE / max(bgr.shape[:2])
+    if s < 1:
+        bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    return bgr
 
 
 def export_pool(pool: str, out_dir: str | Path, quality: int = 95) -> list[Path]:
@@ -95,13 +99,9 @@ def export_pool(pool: str, out_dir: str | Path, quality: int = 95) -> list[Path]
     written = []
     for source, names in table.items():
         for name in names:
-            path = _path(source, name)
-            bgr = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.exists() else None
+            bgr = _read_downscaled(_path(source, name))
             if bgr is None:
                 continue
-            s = MAX_SIDE / max(bgr.shape[:2])
-            if s < 1:
-                bgr = cv2.resize(bgr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
             out = Path(out_dir) / source / f"{name}.jpg"
             out.parent.mkdir(parents=True, exist_ok=True)
             cv2.imwrite(str(out), bgr, [cv2.IMWRITE_JPEG_QUALITY, quality])
