@@ -3,10 +3,16 @@ same bits as the plain numpy formulas they replaced (the service's responses mus
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
-from service.pipeline.preprocess import LETTERBOX_FILL, Normalisation, letterbox_image
+from service.pipeline.preprocess import (
+    LETTERBOX_FILL,
+    Normalisation,
+    letterbox_image,
+    letterbox_params,
+)
 
 IMAGENET = Normalisation(mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225))
 NORMS = [
@@ -54,10 +60,6 @@ def test_to_chw_of_another_dtype_uses_the_formula() -> None:
 
 def _letterbox_reference(rgb: np.ndarray, input_hw: tuple[int, int]) -> np.ndarray:
     """The paste into a grey canvas that letterbox_image did before it used a border."""
-    import cv2
-
-    from service.pipeline.preprocess import letterbox_params
-
     lb = letterbox_params(rgb.shape[:2], input_hw)
     new_w = max(1, round(rgb.shape[1] * lb.scale))
     new_h = max(1, round(rgb.shape[0] * lb.scale))
