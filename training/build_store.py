@@ -131,6 +131,21 @@ def write_pipelines(store: Path) -> None:
             "solver": SOLVER,
         },
     ]
+    if nocs:
+        pipes.append(
+            {
+                "name": "lmo-rgb-nocs",
+                "version": "1",
+                "default": False,
+                "description": "LM-O objects from RGB, dense correspondences: detector + "
+                "normalised object coordinates per cell (lmo-nocs) mapped onto the object's box "
+                "+ PnP-RANSAC; depth is not used",
+                "detector": "lmo-detector",
+                "pose_model": "lmo-nocs",
+                "object_set": "lmo",
+                "solver": SOLVER | {"nocs_solver": "pnp"},
+            }
+        )
     for name, description in TRAINED_LATER.items():  # once their models are exported
         if (store / "models" / name).is_dir() and (name != "lmo-kp3d" or nocs):
             pipes.append(

@@ -40,6 +40,7 @@ __all__ = ["PIPELINES", "evaluate", "markdown", "recording_estimator", "side_by_
 
 PIPELINES = (
     "lmo-rgb",
+    "lmo-rgb-nocs",
     "lmo-pvnet",
     "lmo-rgbd",
     "lmo-rgbd+none",

@@ -33,7 +33,7 @@ from service.kinds.solve import (
     solve_vectorfield,
 )
 from service.kinds.ssd import detections_from_ssd
-from service.store.manifest import ModelManifest
+from service.store.manifest import ModelManifest, SolverSettings
 
 Role = Literal["detector", "pose"]
 DecodeStep = Callable[[dict[str, np.ndarray], DecodeParams], Detections]
@@ -96,6 +96,14 @@ class PoseKind(Kind):
 
     role: ClassVar[Role] = "pose"
     solve: SolveStep
+    # solver settings under which the kind solves without depth although its contract names
+    # depth (nocs solved by PnP)
+    depth_optional: Callable[[SolverSettings], bool] | None = None
+
+    def needs_depth(self, solver: SolverSettings) -> bool:
+        """Whether a pipeline of this kind with ``solver`` settings needs a depth image."""
+        optional = self.depth_optional is not None and self.depth_optional(solver)
+        return self.contract.needs_depth and not optional
 
 
 def _check_yolov8_head(m: ModelManifest, path: str) -> None:
@@ -193,6 +201,7 @@ KINDS: Mapping[str, DetectorKind | PoseKind] = {
             name="nocs",
             contract=Contract(_CROP, {"nocs": 5, "mask": 4}, needs_depth=True),
             solve=solve_nocs,
+            depth_optional=lambda solver: solver.nocs_solver != "umeyama",
         ),
     )
 }

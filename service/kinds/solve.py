@@ -253,17 +253,41 @@ def solve_densepose(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solutio
     )
 
 
-def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``nocs`` (3, M, M), ``mask`` (M, M) + the depth image -> Umeyama-RANSAC with scale; the
-    maps are the crop's size or coarser, as for :func:`solve_vectorfield`."""
-    if ctx.depth_mm is None:
-        raise DegenerateInput("nocs needs a depth image", field="depth")
+def _nocs_cells(
+    outputs: dict[str, np.ndarray], ctx: CropContext
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The mask cells (probability >= 0.5) of a ``nocs`` (3, M, M) + ``mask`` (M, M) output:
+    their coordinates (N, 3) minus 0.5 (box centre at 0, unit box diagonal), their mask
+    probabilities (N,) and their image pixels u, v (N,) each."""
     s = ctx.input_size
     m = _map_size(outputs, "mask", s)
     nocs = _get(outputs, "nocs", (3, m, m))
     mask_p = _get(outputs, "mask", (m, m))
     rows, cols = np.nonzero(mask_p >= 0.5)
+    if len(rows) < ctx.solver.min_mask_pixels:
+        raise DegenerateInput(f"the predicted mask has {len(rows)} cells", field="mask")
     u, v = ctx.window.map_to_image_px(cols, rows, m, s)
+    return nocs[:, rows, cols].T - 0.5, mask_p[rows, cols], u, v
+
+
+def _box_centre_and_diagonal(obj: ObjectModel) -> tuple[np.ndarray, float]:
+    lo = np.array([obj.box_mm[k] for k in ("min_x", "min_y", "min_z")])
+    size = np.array([obj.box_mm[k] for k in ("size_x", "size_y", "size_z")])
+    return lo + size / 2.0, float(np.linalg.norm(size))
+
+
+def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``nocs`` (3, M, M), ``mask`` (M, M) -> a pose; the maps are the crop's size or coarser,
+    as for :func:`solve_vectorfield`. With depth (solver ``nocs_solver`` "umeyama", or "auto"
+    and a depth image): Umeyama-RANSAC with scale onto the depth points, giving pose and size.
+    Otherwise ("pnp", or "auto" without depth): the coordinates become object points through
+    the object's box and PnP-RANSAC solves them against their pixels (RGB only)."""
+    how = ctx.solver.nocs_solver
+    if how == "pnp" or (how == "auto" and ctx.depth_mm is None):
+        return _solve_nocs_pnp(outputs, ctx)
+    if ctx.depth_mm is None:
+        raise DegenerateInput("nocs needs a depth image", field="depth")
+    src_all, prob_all, u, v = _nocs_cells(outputs, ctx)
     h, w = ctx.depth_mm.shape
     ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
     inside = (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
@@ -275,7 +299,7 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
     fx, fy, cx, cy = ctx.K[0, 0], ctx.K[1, 1], ctx.K[0, 2], ctx.K[1, 2]
     z = z_mm[ok]
     dst_mm = np.stack([(u[ok] - cx) * z / fx, (v[ok] - cy) * z / fy, z], axis=1)
-    src_nocs = nocs[:, rows[ok], cols[ok]].T - 0.5  # box centre at 0, unit box diagonal
+    src_nocs = src_all[ok]
     fit = fit_rigid_ransac(
         src_nocs,
         dst_mm,
@@ -285,14 +309,36 @@ def solve_nocs(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
     )
     inl = fit.inlier_mask
     # the fit maps NOCS (origin at the box centre) to the camera; the pose is the object frame's
-    lo = np.array([ctx.obj.box_mm[k] for k in ("min_x", "min_y", "min_z")])
-    size = np.array([ctx.obj.box_mm[k] for k in ("size_x", "size_y", "size_z")])
-    centre_nocs = (lo + size / 2.0) / float(np.linalg.norm(size))
-    t_mm = fit.t - fit.scale * (fit.R @ centre_nocs)
+    centre_mm, diagonal_mm = _box_centre_and_diagonal(ctx.obj)
+    t_mm = fit.t - fit.scale * (fit.R @ (centre_mm / diagonal_mm))
     # NOCS (Wang et al. 2019): the box is symmetric about the NOCS centre
     extent = 2.0 * np.abs(src_nocs[inl]).max(axis=0)
     size_m = tuple(float(x) for x in extent * fit.scale / 1000.0)
-    confidence = float(mask_p[rows[ok], cols[ok]].mean()) * fit.num_inliers / len(z)
+    confidence = float(prob_all[ok].mean()) * fit.num_inliers / len(z)
     return _from_fit(
         fit, t_mm, confidence, "umeyama_ransac", size_m=(size_m[0], size_m[1], size_m[2])
     )
+
+
+def _solve_nocs_pnp(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """NOCS -> object points (mm) through the object's box -> weighted PnP-RANSAC + LM on the
+    cells' pixels. A category-level object's box is its typical one, scaled to the request's
+    ``size_m`` when it gives one: without depth the scale is not observable."""
+    src, prob, u, v = _nocs_cells(outputs, ctx)
+    centre_mm, diagonal_mm = _box_centre_and_diagonal(ctx.obj)
+    axis = ctx.obj.scale_axis
+    if axis is not None and ctx.size_m is not None:
+        side = float(ctx.obj.box_mm[f"size_{'xyz'[axis]}"])
+        diagonal_mm *= ctx.size_m * 1000.0 / side
+        centre_mm = centre_mm * (ctx.size_m * 1000.0 / side)
+    pts_mm = src * diagonal_mm + centre_mm
+    res = solve_pnp_ransac(
+        pts_mm,
+        np.stack([u, v], axis=1),
+        ctx.K,
+        weights=np.maximum(prob, 1e-3),
+        reprojection_px=ctx.solver.pnp_reprojection_px,
+        iterations=ctx.solver.ransac_iterations,
+    )
+    confidence = float(prob[res.inlier_mask].mean()) * res.num_inliers / len(prob)
+    return _from_pnp(res, confidence, "nocs_pnp_ransac_lm")

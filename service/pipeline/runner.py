@@ -139,7 +139,7 @@ class PosePipeline:
         self.pose_worker = pose_worker
         self.kind = pose_model.manifest.kind
         kind = pose_kind(self.kind)
-        self.needs_depth = kind.contract.needs_depth
+        self.needs_depth = kind.needs_depth(manifest.solver)
         # the model's optional input: each depth point's pixel in the crop
         self.needs_points_uv = pose_model.manifest.input("points_uv") is not None
         self._solve = kind.solve

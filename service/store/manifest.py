@@ -104,6 +104,10 @@ class SolverSettings(_Strict):
     icp_iterations: int = Field(default=30, ge=1)
     min_mask_pixels: int = Field(default=20, ge=3)
     nocs_inlier_m: float = Field(default=0.02, gt=0)
+    # nocs: "umeyama" fits the coordinates onto the depth points (needs depth); "pnp" maps them
+    # to object points through the object's box and solves PnP-RANSAC on their pixels (RGB
+    # only; depth is not used); "auto": umeyama when the request has depth, else pnp
+    nocs_solver: Literal["auto", "umeyama", "pnp"] = "umeyama"
     # keypoints2d: a crop whose mean keypoint confidence is below this gives no pose (Objectron:
     # its presence score, which MediaPipe thresholds at 0.1)
     min_keypoint_confidence: float = Field(default=0.0, ge=0, le=1)

@@ -31,12 +31,13 @@ FOUND_AT = 0.1
 # 1.27 d behind detector round 7, while on the 150-frame splits it held 9.0% and rose 7.5 ->
 # 8.2%), 16/20, 0.008 d (lmo-rgbd: lmo-nocs round 4 + ICP; 17/20 with round 3), 9/20, 0.13 d
 # (lmo-kp3d) and 13/20, 0.021 d (lmo-dense round 2 + ICP; round 1 had 14/20 behind detector
-# round 7);
+# round 7) and 2/20, 0.48 d (lmo-rgb-nocs: lmo-nocs round 4 by PnP, no depth);
 # the bars leave one instance of slack (none where that would leave no bar) and ~25% on the
 # median for other CPUs' floating point.
 # Four frames are a small sample: the 150-frame test splits in the model cards are the figures.
 MIN_FOUND = {
     "lmo-rgb": 0.15,
+    "lmo-rgb-nocs": 0.05,
     "lmo-pvnet": 0.05,
     "lmo-rgbd": 0.75,
     "lmo-kp3d": 0.40,
@@ -44,6 +45,7 @@ MIN_FOUND = {
 }
 MAX_MEDIAN = {
     "lmo-rgb": 0.63,
+    "lmo-rgb-nocs": 0.60,
     "lmo-pvnet": 2.45,
     "lmo-rgbd": 0.01,
     "lmo-kp3d": 0.16,
@@ -112,3 +114,24 @@ def test_pipelines_find_the_objects_of_the_example_frames(pipeline: str) -> None
     print(f"{pipeline}: found {found} of {total}, median ADD(-S) {median:.3f} d")
     assert found / total >= MIN_FOUND[pipeline], f"{pipeline}: found {found} of {total}"
     assert median <= MAX_MEDIAN[pipeline], f"{pipeline}: median ADD(-S) {median:.3f} d"
+
+
+def test_lmo_rgb_nocs_solves_from_rgb_alone() -> None:
+    """The NOCS model behind lmo-rgbd, solved by PnP: no depth needed, and none used."""
+    runner = InProcessPipeline(
+        STORE, "lmo-rgb-nocs", onnx={"intra_op_threads": 1}, batching={"warmup": False}
+    )
+    name, frame = frames()[0]
+    rgb = (EXAMPLES / name).read_bytes()
+    depth = (EXAMPLES / frame["depth"]).read_bytes()
+    camera = json.loads((EXAMPLES / "camera.json").read_text())
+    try:
+        assert runner.pipeline.needs_depth is False
+        alone, _ = runner.estimate_bytes(rgb, None, camera)
+        given, _ = runner.estimate_bytes(rgb, depth, camera)
+    finally:
+        runner.close()
+    assert alone.poses and {p.solver.method for p in alone.poses} == {"nocs_pnp_ransac_lm"}
+    assert [p.t_cam_from_obj_m.tolist() for p in alone.poses] == [
+        p.t_cam_from_obj_m.tolist() for p in given.poses
+    ]

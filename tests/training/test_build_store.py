@@ -63,8 +63,9 @@ def test_exactly_one_default_pipeline(tmp_path: Path) -> None:
 
 
 def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
-    """With lmo-nocs in the store lmo-rgbd runs it, and lmo-kp3d keeps a pipeline of its own;
-    the vector-field and dense-pose models get theirs once exported."""
+    """With lmo-nocs in the store lmo-rgbd runs it, lmo-rgb-nocs runs it from RGB alone, and
+    lmo-kp3d keeps a pipeline of its own; the vector-field and dense-pose models get theirs once
+    exported."""
     for name in ("lmo-nocs", "lmo-pvnet", "lmo-kp3d", "lmo-dense"):
         (tmp_path / "models" / name).mkdir(parents=True)
     write_pipelines(tmp_path)
@@ -79,7 +80,11 @@ def test_lmo_rgbd_moves_to_nocs_once_it_is_exported(tmp_path: Path) -> None:
     assert pipes == {
         "lmo-rgb": "lmo-kp2d",
         "lmo-rgbd": "lmo-nocs",
+        "lmo-rgb-nocs": "lmo-nocs",
         "lmo-pvnet": "lmo-pvnet",
         "lmo-kp3d": "lmo-kp3d",
         "lmo-dense": "lmo-dense",
     }
+    # the same NOCS model from RGB alone: PnP on its coordinates, no depth needed
+    solvers = {n: p["solver"].get("nocs_solver", "umeyama") for n, p in manifests.items()}
+    assert solvers["lmo-rgb-nocs"] == "pnp" and solvers["lmo-rgbd"] == "umeyama"

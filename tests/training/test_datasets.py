@@ -110,8 +110,8 @@ def test_detector_set_letterboxes_the_visible_box(cache: Cache) -> None:
 
 def test_nocs_targets_fit_back_to_the_pose_in_the_service(cache: Cache, lmo_dir: Path) -> None:
     """The NOCS targets of a crop, given to the service's solver as a 16 x 16 map of a 64 px
-    crop with the frame's depth, give back the true pose: training and service agree on the
-    cell pixels and the NOCS box."""
+    crop with the frame's depth, give back the true pose, and so do they without the depth
+    (PnP): training and service agree on the cell pixels and the NOCS box."""
     from service.kinds.solve import CropContext, solve_nocs
     from service.store.manifest import SolverSettings
     from service.store.objects import ObjectModel
@@ -129,6 +129,12 @@ def test_nocs_targets_fit_back_to_the_pose_in_the_service(cache: Cache, lmo_dir:
     sol = solve_nocs({"nocs": item["nocs"].numpy(), "mask": valid}, ctx)
     assert np.allclose(sol.R_cam_from_obj, R, atol=1e-6)
     assert np.allclose(sol.t_cam_from_obj_mm, T_MM, atol=1e-3)
+    # and from the cells' pixels alone (RGB pipelines: nocs_solver "pnp")
+    rgb_ctx = CropContext(window, obj, K, SolverSettings(nocs_solver="pnp"), 64)
+    sol = solve_nocs({"nocs": item["nocs"].numpy(), "mask": valid}, rgb_ctx)
+    assert sol.method == "nocs_pnp_ransac_lm"
+    assert np.allclose(sol.R_cam_from_obj, R, atol=1e-4)
+    assert np.allclose(sol.t_cam_from_obj_mm, T_MM, atol=0.05)
 
 
 def test_dense_targets_solve_back_to_the_pose_in_the_service(cache: Cache, lmo_dir: Path) -> None:
