@@ -29,8 +29,13 @@ from service.store.loader import (
     onnx_session_factory,
 )
 from service.store.manifest import Batching
+from service.store.sessions import LaneSession
 
 log = logging.getLogger("sextant.runtime")
+
+
+# batches of a model in flight at once unless the settings or its manifest say otherwise
+DEFAULT_CONCURRENCY = 2
 
 
 @dataclass(frozen=True)
@@ -38,6 +43,7 @@ class BatchConfig:
     max_batch_size: int
     max_delay_ms: float
     queue_size: int
+    concurrency: int = 1
 
 
 def batch_config(model: LoadedModel, settings: Settings) -> BatchConfig:
@@ -48,6 +54,7 @@ def batch_config(model: LoadedModel, settings: Settings) -> BatchConfig:
         "max_batch_size": s.max_batch_size or b.max_batch_size,
         "max_delay_ms": s.max_delay_ms if s.max_delay_ms is not None else b.max_delay_ms,
         "queue_size": s.queue_size or b.queue_size,
+        "concurrency": s.concurrency or b.concurrency or DEFAULT_CONCURRENCY,
     }
     for key, value in s.per_model.get(model.manifest.name, {}).items():
         if key not in cfg:
@@ -109,6 +116,7 @@ class Runtime:
             execution_provider=settings.onnx.execution_provider,
             device_id=settings.onnx.device_id,
             allow_spinning=settings.onnx.allow_spinning,
+            overlap_intra_op_threads=settings.onnx.overlap_intra_op_threads,
         )
         self.store = store or load_store(
             settings.store, factory, default_pipeline=settings.default_pipeline
@@ -128,6 +136,7 @@ class Runtime:
                 max_batch_size=cfg.max_batch_size,
                 max_delay_ms=cfg.max_delay_ms,
                 queue_size=cfg.queue_size,
+                concurrency=cfg.concurrency,
                 observer=observer,
                 call_timeout_s=settings.limits.model_call_timeout_ms / 1000.0,
             )
@@ -156,14 +165,24 @@ class Runtime:
         return p
 
     def warm_up(self) -> None:
-        """One call per model at each of :func:`warmup_sizes` of its max_batch_size."""
+        """One call per model (per session of a lane session) at each of :func:`warmup_sizes`
+        of its max_batch_size."""
         for name, batcher in self._batchers.items():
             job = batcher.warmup_job()
-            for size in warmup_sizes(self.batch_configs[name].max_batch_size):
-                results = self.workers[name].run_now([job] * size)
-                errors = [r for r in results if isinstance(r, Exception)]
-                if errors:
-                    raise errors[0]
+            session = self.store.models[name].session
+            if isinstance(session, LaneSession):
+                for lane in session.lanes:
+                    with session.pinned(lane):
+                        self._warm_model(name, job)
+            else:
+                self._warm_model(name, job)
+
+    def _warm_model(self, name: str, job: Any) -> None:
+        for size in warmup_sizes(self.batch_configs[name].max_batch_size):
+            results = self.workers[name].run_now([job] * size)
+            errors = [r for r in results if isinstance(r, Exception)]
+            if errors:
+                raise errors[0]
 
     async def start(self, *, wait: bool = True) -> None:
         """Start the workers and warm the models up; with ``wait=False`` the warm-up runs in

@@ -27,6 +27,11 @@ class OnnxSettings(BaseModel):
     # and the pose model's pools otherwise spin on the cores that the other model, the crops and
     # the solvers need (c=1 p50 55 vs 88 ms in process, docs/performance-settings.md)
     allow_spinning: bool = False
+    # intra-op threads of each CPU model's second session, which runs the calls that overlap
+    # another call of the same model (batching.concurrency > 1); 0, or >= intra_op_threads: one
+    # session per model. At 8-16 frames in flight 1.14-1.25x the frames/s of one session at a
+    # time, while a lone request keeps all the threads (docs/performance-settings.md)
+    overlap_intra_op_threads: int = Field(default=1, ge=0)
     # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
     # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu
     execution_provider: Literal["cpu", "cuda", "tensorrt"] = "cpu"
@@ -40,6 +45,9 @@ class BatchingSettings(BaseModel):
     max_batch_size: int | None = Field(default=None, ge=1)
     max_delay_ms: float | None = Field(default=None, ge=0)
     queue_size: int | None = Field(default=None, ge=1)
+    # batches of one model that run at once (None: the manifest's, else 2): while one batch
+    # runs the next forms and starts, on the model's second session (onnx.overlap_intra_op_threads)
+    concurrency: int | None = Field(default=None, ge=1, le=64)
     per_model: dict[str, dict[str, float]] = Field(default_factory=dict)
     warmup: bool = True
 

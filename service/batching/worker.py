@@ -81,7 +81,9 @@ class Incoming:
 
 
 class BatchWorker(Generic[P, R]):
-    """Forms batches for one model and runs them in its own inference thread."""
+    """Forms batches for one model and runs them in its own inference threads: ``concurrency``
+    batches at most at once (onnxruntime sessions take concurrent ``run`` calls), the next one
+    formed only when a thread is free, so that items queue up into batches meanwhile."""
 
     def __init__(
         self,
@@ -93,9 +95,11 @@ class BatchWorker(Generic[P, R]):
         queue_size: int,
         call_timeout_s: float = 30.0,
         observer: BatchObserver | None = None,
+        concurrency: int = 1,
     ) -> None:
-        if max_batch_size < 1 or queue_size < 1:
-            raise ValueError("max_batch_size and queue_size must be >= 1")
+        if max_batch_size < 1 or queue_size < 1 or concurrency < 1:
+            raise ValueError("max_batch_size, queue_size and concurrency must be >= 1")
+        self.concurrency = concurrency
         self.name = name
         self.max_batch_size = max_batch_size
         self.max_delay_s = max_delay_ms / 1000.0
@@ -105,6 +109,7 @@ class BatchWorker(Generic[P, R]):
         self._observer: BatchObserver = observer or _NullObserver()
         self._queue: asyncio.Queue[_Item[P]] | None = None
         self._task: asyncio.Task[None] | None = None
+        self._serving: set[asyncio.Task[None]] = set()  # batches in flight
         self._executor = self._new_executor()
         self._incoming = 0
         self._stopped = False
@@ -113,7 +118,7 @@ class BatchWorker(Generic[P, R]):
 
     def _new_executor(self) -> concurrent.futures.ThreadPoolExecutor:
         return concurrent.futures.ThreadPoolExecutor(
-            max_workers=1, thread_name_prefix=f"infer-{self.name}"
+            max_workers=self.concurrency, thread_name_prefix=f"infer-{self.name}"
         )
 
     @property
@@ -139,6 +144,10 @@ class BatchWorker(Generic[P, R]):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
             self._task = None
+        for task in list(self._serving):
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
         if self._queue is not None:
             while not self._queue.empty():
                 item = self._queue.get_nowait()
@@ -253,20 +262,40 @@ class BatchWorker(Generic[P, R]):
         return live
 
     async def _loop(self) -> None:
+        free = asyncio.Semaphore(self.concurrency)
         while True:
-            batch = self._live(await self._next_batch())
+            await free.acquire()  # a thread for the next batch: form it only then
+            try:
+                batch = self._live(await self._next_batch())
+            except BaseException:
+                free.release()
+                raise
             self._observer.on_queue_depth(self.name, self.depth)
             if not batch:
+                free.release()
                 continue
-            try:
-                await self._serve(batch)
-            except Exception as exc:  # a bug here must not kill the worker silently
-                log.exception("worker %s failed a batch", self.name)
-                for item in batch:
-                    if not item.future.done():
-                        item.future.set_exception(
-                            InferenceError(f"worker {self.name!r} failed: {exc}")
-                        )
+            if self.concurrency == 1:
+                await self._serve_guarded(batch, free)
+                continue
+            task = asyncio.create_task(self._serve_guarded(batch, free))
+            self._serving.add(task)
+            task.add_done_callback(self._serving.discard)
+
+    async def _serve_guarded(self, batch: list[_Item[P]], free: asyncio.Semaphore) -> None:
+        try:
+            await self._serve(batch)
+        except asyncio.CancelledError:  # stop(): the batch's callers hear it now
+            for item in batch:
+                if not item.future.done():
+                    item.future.set_exception(Overloaded("the service is shutting down"))
+            raise
+        except Exception as exc:  # a bug here must not kill the worker silently
+            log.exception("worker %s failed a batch", self.name)
+            for item in batch:
+                if not item.future.done():
+                    item.future.set_exception(InferenceError(f"worker {self.name!r} failed: {exc}"))
+        finally:
+            free.release()
 
     async def _serve(self, batch: list[_Item[P]]) -> None:
         loop = asyncio.get_running_loop()

@@ -13,6 +13,7 @@ from service.store.objects import ObjectSet, load_object_set
 from service.store.sessions import (
     GraphTensor,
     InferenceSession,
+    LaneSession,
     OnnxSession,
     check_graph_matches,
     check_provider_available,
@@ -45,20 +46,30 @@ def onnx_session_factory(
     execution_provider: str = "cpu",
     device_id: int = 0,
     allow_spinning: bool = False,
+    overlap_intra_op_threads: int = 0,
 ) -> SessionFactory:
     """Sessions on ``execution_provider`` (``onnx.execution_provider``); a provider that this
-    onnxruntime build does not offer is refused here, before any model is read."""
+    onnxruntime build does not offer is refused here, before any model is read. On the CPU,
+    with ``0 < overlap_intra_op_threads < intra_op_threads``, each model gets a
+    :class:`~service.store.sessions.LaneSession`: calls that overlap another of the same model
+    run on a second session with ``overlap_intra_op_threads`` threads."""
     check_provider_available(execution_provider)
 
-    def make(path: Path) -> InferenceSession:
+    def session(path: Path, threads: int) -> OnnxSession:
         return OnnxSession(
             path,
-            intra_op_threads=intra_op_threads,
+            intra_op_threads=threads,
             inter_op_threads=inter_op_threads,
             execution_provider=execution_provider,
             device_id=device_id,
             allow_spinning=allow_spinning,
         )
+
+    def make(path: Path) -> InferenceSession:
+        wide = session(path, intra_op_threads)
+        if execution_provider != "cpu" or not 0 < overlap_intra_op_threads < intra_op_threads:
+            return wide
+        return LaneSession(wide, session(path, overlap_intra_op_threads))
 
     return make
 

@@ -65,6 +65,9 @@ class Batching(_Strict):
     max_batch_size: int = Field(default=16, ge=1, le=1024)
     max_delay_ms: float = Field(default=2.0, ge=0, le=1000)
     queue_size: int = Field(default=256, ge=1)
+    # batches run at once, each in its own thread (onnxruntime sessions take concurrent calls);
+    # None: the settings' batching.concurrency, else 2
+    concurrency: int | None = Field(default=None, ge=1, le=64)
 
 
 class Postprocess(_Strict):

@@ -6,7 +6,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+import contextlib
+import threading
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -167,6 +169,50 @@ class OnnxSession:
             binding.bind_output(name, device_type, device_id)
         self._sess.run_with_iobinding(binding)
         return list(binding.copy_outputs_to_cpu())
+
+
+class LaneSession:
+    """Two sessions of one graph that share the work by how busy the model is: a call that
+    starts while no other call of the model runs takes ``wide`` (all the intra-op threads: a
+    lone request's latency), a call that overlaps another takes ``narrow`` (fewer threads, one
+    by default: under load, calls side by side on one thread each do more per second than one
+    call at a time on all of them; docs/performance-settings.md). Thread-safe: the batching
+    worker runs ``batching.concurrency`` calls at once."""
+
+    lanes = ("wide", "narrow")
+
+    def __init__(self, wide: OnnxSession, narrow: OnnxSession) -> None:
+        self.wide, self.narrow = wide, narrow
+        self.execution_provider = wide.execution_provider
+        self.path, self.inputs, self.outputs = wide.path, wide.inputs, wide.outputs
+        self._lock = threading.Lock()
+        self._running = 0
+        self._pinned = threading.local()
+        self.calls = {"wide": 0, "narrow": 0}
+
+    @contextlib.contextmanager
+    def pinned(self, lane: str) -> Iterator[None]:
+        """This thread's calls take ``lane`` while inside (the warm-up warms each lane)."""
+        if lane not in self.lanes:
+            raise ValueError(f"no lane {lane!r}")
+        self._pinned.lane = lane
+        try:
+            yield
+        finally:
+            self._pinned.lane = None
+
+    def run(self, inputs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        with self._lock:
+            lane = getattr(self._pinned, "lane", None) or (
+                "wide" if self._running == 0 else "narrow"
+            )
+            self._running += 1
+            self.calls[lane] += 1
+        try:
+            return (self.wide if lane == "wide" else self.narrow).run(inputs)
+        finally:
+            with self._lock:
+                self._running -= 1
 
 
 def check_graph_matches(

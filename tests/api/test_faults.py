@@ -116,7 +116,10 @@ async def test_a_client_that_goes_away_has_its_queued_crops_dropped(
     caplog.set_level(logging.INFO)
     factory, made = counting_factory(POSE_2D, hold_calls=1)
     app = create_app(
-        make_settings(scenario.store, batching={"warmup": False, "max_batch_size": 1}),
+        # one batch at a time: the second request's crop waits in the queue
+        make_settings(
+            scenario.store, batching={"warmup": False, "max_batch_size": 1, "concurrency": 1}
+        ),
         session_factory=factory,
     )
     pose = app.state.runtime.workers[POSE_2D]

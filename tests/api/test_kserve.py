@@ -336,7 +336,8 @@ async def test_infer_rows_share_the_detectors_batches_with_pose_requests(
                 gate.wait(10)
             return self.inner.run(feeds)
 
-    settings = make_settings(scenario.store, batching={"warmup": False})
+    # one batch at a time: the two later calls wait in the detector's queue, then share a batch
+    settings = make_settings(scenario.store, batching={"warmup": False, "concurrency": 1})
     app = create_app(settings, session_factory=HeldDetector)
     async with running_client(app) as c:
         det = manifests(scenario.store)["det"]

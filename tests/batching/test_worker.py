@@ -219,3 +219,64 @@ async def test_a_stopped_worker_can_start_again() -> None:
         assert w.alive and (await w.submit(2, deadline=far()))[0] == 4
     finally:
         await w.stop()
+
+
+async def test_concurrency_runs_batches_side_by_side_and_forms_the_next_when_one_ends() -> None:
+    gate = threading.Event()
+    ran: list[list[int]] = []
+    lock = threading.Lock()
+
+    def blocked(batch: list[int]) -> list[int]:
+        with lock:
+            ran.append(list(batch))
+        gate.wait(5)
+        return batch
+
+    worker = BatchWorker(
+        "m", blocked, max_batch_size=4, max_delay_ms=0, queue_size=16, concurrency=2
+    )
+    async with started(worker) as w:
+        try:
+            a = asyncio.ensure_future(w.submit(1, deadline=far()))
+            await asyncio.sleep(0.05)
+            b = asyncio.ensure_future(w.submit(2, deadline=far()))
+            await asyncio.sleep(0.05)
+            # both threads busy: the next items wait in the queue and then go as one batch
+            rest = [asyncio.ensure_future(w.submit(x, deadline=far())) for x in (3, 4, 5)]
+            await asyncio.sleep(0.05)
+            assert ran == [[1], [2]] and w.depth == 3
+            gate.set()
+            results = await asyncio.gather(a, b, *rest)
+        finally:
+            gate.set()
+    assert [r[0] for r in results] == [1, 2, 3, 4, 5]
+    assert ran[2:] == [[3, 4, 5]] and results[2][1].batch_size == 3
+
+
+@pytest.mark.parametrize("concurrency", [1, 2])
+async def test_stopping_fails_the_batches_in_flight_as_overloaded(concurrency: int) -> None:
+    gate = threading.Event()
+
+    def blocked(batch: list[int]) -> list[int]:
+        gate.wait(5)
+        return batch
+
+    w = BatchWorker(
+        "m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8, concurrency=concurrency
+    )
+    await w.start()
+    try:
+        items = [asyncio.ensure_future(w.submit(x, deadline=far())) for x in range(3)]
+        await asyncio.sleep(0.05)
+        await w.stop()
+        outcomes = await asyncio.gather(*items, return_exceptions=True)
+    finally:
+        gate.set()
+    assert all(isinstance(o, Overloaded) and "shutting down" in str(o) for o in outcomes)
+
+
+def test_concurrency_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="concurrency"):
+        BatchWorker(
+            "m", doubling([]), max_batch_size=1, max_delay_ms=0, queue_size=1, concurrency=0
+        )
