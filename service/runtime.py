@@ -117,6 +117,7 @@ class Runtime:
             device_id=settings.onnx.device_id,
             allow_spinning=settings.onnx.allow_spinning,
             overlap_intra_op_threads=settings.onnx.overlap_intra_op_threads,
+            shared_arena=settings.onnx.shared_arena,
         )
         self.store = store or load_store(
             settings.store, factory, default_pipeline=settings.default_pipeline

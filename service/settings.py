@@ -32,6 +32,9 @@ class OnnxSettings(BaseModel):
     # session per model. At 8-16 frames in flight 1.14-1.25x the frames/s of one session at a
     # time, while a lone request keeps all the threads (docs/performance-settings.md)
     overlap_intra_op_threads: int = Field(default=1, ge=0)
+    # every CPU session allocates from one memory arena for the process instead of one each
+    # (an arena keeps its largest batch's memory: the bundled store warmed up, 2.39 -> 1.64 GB)
+    shared_arena: bool = True
     # where the models run: cuda and tensorrt need the onnxruntime-gpu build (the `gpu` extra);
     # a provider that onnxruntime does not offer stops the start-up, it never falls back to cpu
     execution_provider: Literal["cpu", "cuda", "tensorrt"] = "cpu"

@@ -203,11 +203,12 @@ SOURCES = [
 ]
 
 PIPE = {
-    "lmo-detector": "lmo-rgb, lmo-pvnet, lmo-rgbd, lmo-kp3d and lmo-dense",
+    "lmo-detector": "lmo-rgb, lmo-rgb-nocs, lmo-pvnet, lmo-rgbd, lmo-kp3d and lmo-dense",
     "lmo-kp2d": "lmo-rgb (default; PnP)",
     "lmo-kp3d": "lmo-kp3d (Kabsch; lmo-rgbd's model before lmo-nocs)",
     "lmo-pvnet": "lmo-pvnet (RANSAC voting + uncertainty-aware PnP)",
-    "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale, then ICP by default)",
+    "lmo-nocs": "lmo-rgbd (RGB-D; Umeyama with scale, then ICP by default) and lmo-rgb-nocs "
+    "(RGB; PnP on the coordinates)",
     "lmo-dense": "lmo-dense (RGB-D; the most confident point's pose, then ICP by default)",
 }
 

@@ -47,15 +47,18 @@ def onnx_session_factory(
     device_id: int = 0,
     allow_spinning: bool = False,
     overlap_intra_op_threads: int = 0,
+    shared_arena: bool = False,
 ) -> SessionFactory:
     """Sessions on ``execution_provider`` (``onnx.execution_provider``); a provider that this
     onnxruntime build does not offer is refused here, before any model is read. On the CPU,
     with ``0 < overlap_intra_op_threads < intra_op_threads``, each model gets a
     :class:`~service.store.sessions.LaneSession`: calls that overlap another of the same model
-    run on a second session with ``overlap_intra_op_threads`` threads."""
+    run on a second session with ``overlap_intra_op_threads`` threads. ``shared_arena``: every
+    CPU session allocates from one arena for the process
+    (:func:`~service.store.sessions.register_shared_cpu_arena`)."""
     check_provider_available(execution_provider)
 
-    def session(path: Path, threads: int) -> OnnxSession:
+    def session(path: Path, threads: int, memory_arena: bool = True) -> OnnxSession:
         return OnnxSession(
             path,
             intra_op_threads=threads,
@@ -63,13 +66,16 @@ def onnx_session_factory(
             execution_provider=execution_provider,
             device_id=device_id,
             allow_spinning=allow_spinning,
+            memory_arena=memory_arena,
+            shared_arena=shared_arena,
         )
 
     def make(path: Path) -> InferenceSession:
         wide = session(path, intra_op_threads)
         if execution_provider != "cpu" or not 0 < overlap_intra_op_threads < intra_op_threads:
             return wide
-        return LaneSession(wide, session(path, overlap_intra_op_threads))
+        narrow = session(path, overlap_intra_op_threads, memory_arena=shared_arena)
+        return LaneSession(wide, narrow)
 
     return make
 

@@ -100,3 +100,18 @@ def test_the_warm_up_warms_both_lanes_and_concurrency_defaults_to_two(scenario: 
         assert rt.workers[name].concurrency == 2
     one = Runtime(make_settings(scenario.store, batching={"concurrency": 1, "warmup": False}))
     assert {w.concurrency for w in one.workers.values()} == {1}
+
+
+def test_sessions_share_the_process_arena_unless_told_not_to(scenario: Scenario) -> None:
+    path = next(scenario.store.glob("models/*/*/model.onnx"))
+    entry = "session.use_env_allocators"
+    shared = onnx_session_factory(2, 1, overlap_intra_op_threads=1, shared_arena=True)(path)
+    assert isinstance(shared, LaneSession)
+    for s in (shared.wide, shared.narrow):
+        assert s._sess.get_session_options().get_session_config_entry(entry) == "1"
+    own = onnx_session_factory(2, 1, overlap_intra_op_threads=1)(path)
+    assert isinstance(own, LaneSession)
+    assert own.wide._sess.get_session_options().enable_cpu_mem_arena
+    assert not own.narrow._sess.get_session_options().enable_cpu_mem_arena  # no second arena
+    with pytest.raises(RuntimeError, match="does not have configuration"):
+        own.wide._sess.get_session_options().get_session_config_entry(entry)
