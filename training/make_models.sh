@@ -132,6 +132,9 @@ DATA=$V3 round pvnet r2 30 5e-4 train_pbr
 # ADD(-S) fell 1.4 / 2.2 points on test_shift / test_dense; its weights are in git history)
 DATA=$V3 round detector r8 45 2e-4 train_pbr && DATA=$V3 round nocs r4 45 2e-4 train_pbr
 DATA=$V3 round dense r2 32 5e-4 train_pbr
+# session 8: nocs r5 ran beside a detector round 9 (60 min, lr 1.5e-4) that was not shipped (its
+# recall fell 0.2 points on both test splits and lmo-rgb 1.5 points on test_dense)
+DATA=$V3 round nocs r5 60 1.5e-4 train_pbr
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

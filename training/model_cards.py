@@ -156,7 +156,9 @@ ROUNDS = {
         "`training/weights/lmo-kp2d.fp16.pt`); round 2 the same with `--lr 5e-4 --max-minutes "
         "90 --anneal-minutes 89`; round 3 on `--data training/data/lmo_v3 --split train_pbr` "
         "with `--lr 3e-4 --max-minutes 30 --anneal-minutes 29` (after detector r7); round 4 "
-        "the same with `--lr 2e-4 --max-minutes 45 --anneal-minutes 44` (after detector r8)"
+        "the same with `--lr 2e-4 --max-minutes 45 --anneal-minutes 44` (after detector r8); "
+        "round 5 the same with `--lr 1.5e-4 --max-minutes 60 --anneal-minutes 59` (beside a "
+        "detector round 9 that was not shipped)"
     ),
     "lmo-dense": (
         "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "
