@@ -29,7 +29,7 @@ class OnnxSettings(BaseModel):
     allow_spinning: bool = False
     # intra-op threads of each CPU model's second session, which runs the calls that overlap
     # another call of the same model (batching.concurrency > 1); 0, or >= intra_op_threads: one
-    # session per model. At 8-16 frames in flight 1.14-1.25x the frames/s of one session at a
+    # session per model. At 8-16 frames in flight 1.18-1.23x the frames/s of one session at a
     # time, while a lone request keeps all the threads (docs/performance-settings.md)
     overlap_intra_op_threads: int = Field(default=1, ge=0)
     # every CPU session allocates from one memory arena for the process instead of one each
