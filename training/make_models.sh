@@ -135,6 +135,9 @@ DATA=$V3 round dense r2 32 5e-4 train_pbr
 # session 8: nocs r5 ran beside a detector round 9 (60 min, lr 1.5e-4) that was not shipped (its
 # recall fell 0.2 points on both test splits and lmo-rgb 1.5 points on test_dense)
 DATA=$V3 round nocs r5 60 1.5e-4 train_pbr
+# then nocs r6 beside a dense round 3 (38 min, lr 3e-4) that was not shipped (lmo-dense +2.0 /
+# -1.2 points on test_shift / test_dense)
+DATA=$V3 round nocs r6 38 1e-4 train_pbr
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

@@ -158,7 +158,8 @@ ROUNDS = {
         "with `--lr 3e-4 --max-minutes 30 --anneal-minutes 29` (after detector r7); round 4 "
         "the same with `--lr 2e-4 --max-minutes 45 --anneal-minutes 44` (after detector r8); "
         "round 5 the same with `--lr 1.5e-4 --max-minutes 60 --anneal-minutes 59` (beside a "
-        "detector round 9 that was not shipped)"
+        "detector round 9 that was not shipped); round 6 the same with `--lr 1e-4 --max-minutes 38 "
+        "--anneal-minutes 37` (beside a dense round 3 that was not shipped)"
     ),
     "lmo-dense": (
         "round 1 `python -m training.train_pose --kind dense --data training/data/lmo_v2 "
