@@ -94,6 +94,31 @@ def write_object_set(store: Path, lmo_dir: str | Path | None = None) -> Path:
     return path
 
 
+def _pipeline(
+    name: str,
+    description: str,
+    pose_model: str,
+    *,
+    default: bool = False,
+    refine: str | None = None,
+    solver: dict[str, Any] = SOLVER,
+) -> dict[str, Any]:
+    """One LM-O pipeline manifest behind the bundled detector; ``refine`` None leaves the key
+    out (the manifest's default, none)."""
+    p: dict[str, Any] = {
+        "name": name,
+        "version": "1",
+        "default": default,
+        "description": description,
+        "detector": "lmo-detector",
+        "pose_model": pose_model,
+        "object_set": "lmo",
+    }
+    if refine is not None:
+        p["refine"] = refine
+    return p | {"solver": solver}
+
+
 def write_pipelines(store: Path) -> None:
     """lmo-rgb (the default) and lmo-rgbd (RGB-D: lmo-nocs refined by ICP once exported, the
     better of the RGB-D models on the test splits, else lmo-kp3d), then a pipeline named after
@@ -102,65 +127,41 @@ def write_pipelines(store: Path) -> None:
     root.mkdir(parents=True, exist_ok=True)
     nocs = (store / "models" / "lmo-nocs").is_dir()
     pipes = [
-        {
-            "name": "lmo-rgb",
-            "version": "1",
-            "default": True,
-            "description": "LM-O objects from RGB: detector + 2D box keypoints + PnP",
-            "detector": "lmo-detector",
-            "pose_model": "lmo-kp2d",
-            "object_set": "lmo",
-            "solver": SOLVER,
-        },
-        {
-            "name": "lmo-rgbd",
-            "version": "1",
-            "default": False,
-            "description": "LM-O objects from RGB-D: detector + normalised object coordinates "
-            "per cell (NOCS), Umeyama with scale onto the depth points (pose and size)"
+        _pipeline(
+            "lmo-rgb",
+            "LM-O objects from RGB: detector + 2D box keypoints + PnP",
+            "lmo-kp2d",
+            default=True,
+        ),
+        _pipeline(
+            "lmo-rgbd",
+            "LM-O objects from RGB-D: detector + normalised object coordinates per cell (NOCS), "
+            "Umeyama with scale onto the depth points (pose and size)"
             if nocs
             else "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
             "+ Kabsch",
-            "detector": "lmo-detector",
-            "pose_model": "lmo-nocs" if nocs else "lmo-kp3d",
-            "object_set": "lmo",
+            "lmo-nocs" if nocs else "lmo-kp3d",
             # ICP on the depth by default: 72.5 -> 79.7% ADD(-S) with lmo-nocs on 40 frames of
             # the domain-shift split (python -m training.evaluate --pipeline lmo-rgbd
             # --pipeline lmo-rgbd+none)
-            "refine": "icp" if nocs else "none",
-            "solver": SOLVER,
-        },
+            refine="icp" if nocs else "none",
+        ),
     ]
     if nocs:
         pipes.append(
-            {
-                "name": "lmo-rgb-nocs",
-                "version": "1",
-                "default": False,
-                "description": "LM-O objects from RGB, dense correspondences: detector + "
-                "normalised object coordinates per cell (lmo-nocs) mapped onto the object's box "
-                "+ PnP-RANSAC; depth is not used",
-                "detector": "lmo-detector",
-                "pose_model": "lmo-nocs",
-                "object_set": "lmo",
-                "solver": SOLVER | {"nocs_solver": "pnp"},
-            }
+            _pipeline(
+                "lmo-rgb-nocs",
+                "LM-O objects from RGB, dense correspondences: detector + normalised object "
+                "coordinates per cell (lmo-nocs) mapped onto the object's box + PnP-RANSAC; "
+                "depth is not used",
+                "lmo-nocs",
+                solver=SOLVER | {"nocs_solver": "pnp"},
+            )
         )
     for name, description in TRAINED_LATER.items():  # once their models are exported
         if (store / "models" / name).is_dir() and (name != "lmo-kp3d" or nocs):
-            pipes.append(
-                {
-                    "name": name,
-                    "version": "1",
-                    "default": False,
-                    "description": description,
-                    "detector": "lmo-detector",
-                    "pose_model": name,
-                    "object_set": "lmo",
-                    "refine": "icp" if name in REFINE_ICP else "none",
-                    "solver": SOLVER,
-                }
-            )
+            refine = "icp" if name in REFINE_ICP else "none"
+            pipes.append(_pipeline(name, description, name, refine=refine))
     for p in pipes:
         (root / f"{p['name']}.json").write_text(json.dumps(p, indent=1) + "\n")
 

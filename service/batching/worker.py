@@ -274,9 +274,6 @@ class BatchWorker(Generic[P, R]):
             if not batch:
                 free.release()
                 continue
-            if self.concurrency == 1:
-                await self._serve_guarded(batch, free)
-                continue
             task = asyncio.create_task(self._serve_guarded(batch, free))
             self._serving.add(task)
             task.add_done_callback(self._serving.discard)

@@ -272,7 +272,7 @@ def _nocs_cells(
 
 def _box_centre_and_diagonal(obj: ObjectModel) -> tuple[np.ndarray, float]:
     lo = np.array([obj.box_mm[k] for k in ("min_x", "min_y", "min_z")])
-    size = np.array([obj.box_mm[k] for k in ("size_x", "size_y", "size_z")])
+    size = obj.box_size_mm
     return lo + size / 2.0, float(np.linalg.norm(size))
 
 
@@ -328,9 +328,9 @@ def _solve_nocs_pnp(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solutio
     centre_mm, diagonal_mm = _box_centre_and_diagonal(ctx.obj)
     axis = ctx.obj.scale_axis
     if axis is not None and ctx.size_m is not None:
-        side = float(ctx.obj.box_mm[f"size_{'xyz'[axis]}"])
-        diagonal_mm *= ctx.size_m * 1000.0 / side
-        centre_mm = centre_mm * (ctx.size_m * 1000.0 / side)
+        factor = ctx.size_m * 1000.0 / float(ctx.obj.box_size_mm[axis])
+        diagonal_mm *= factor
+        centre_mm = centre_mm * factor
     pts_mm = src * diagonal_mm + centre_mm
     res = solve_pnp_ransac(
         pts_mm,

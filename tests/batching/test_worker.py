@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from dataclasses import dataclass
 
@@ -37,6 +37,20 @@ async def started(worker: BatchWorker) -> AsyncIterator[BatchWorker]:
         await worker.stop()
 
 
+def gated(gate: threading.Event, ran: list[list[int]]) -> Callable[[list[int]], list[int]]:
+    """A model that records each batch (from any thread), then blocks until the gate opens (at
+    most 5 s) and returns the batch."""
+    lock = threading.Lock()
+
+    def run(batch: list[int]) -> list[int]:
+        with lock:
+            ran.append(list(batch))
+        gate.wait(5)
+        return batch
+
+    return run
+
+
 @dataclass
 class Busy:
     worker: BatchWorker
@@ -51,13 +65,9 @@ async def busy_worker(queue_size: int) -> AsyncIterator[Busy]:
     opens (at most 5 s), already busy with item 0; the gate opens and the worker stops after."""
     gate = threading.Event()
     ran: list[list[int]] = []
-
-    def blocked(batch: list[int]) -> list[int]:
-        ran.append(list(batch))
-        gate.wait(5)
-        return batch
-
-    worker = BatchWorker("m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=queue_size)
+    worker = BatchWorker(
+        "m", gated(gate, ran), max_batch_size=1, max_delay_ms=0, queue_size=queue_size
+    )
     async with started(worker) as w:
         try:
             first = asyncio.ensure_future(w.submit(0, deadline=far()))
@@ -224,16 +234,8 @@ async def test_a_stopped_worker_can_start_again() -> None:
 async def test_concurrency_runs_batches_side_by_side_and_forms_the_next_when_one_ends() -> None:
     gate = threading.Event()
     ran: list[list[int]] = []
-    lock = threading.Lock()
-
-    def blocked(batch: list[int]) -> list[int]:
-        with lock:
-            ran.append(list(batch))
-        gate.wait(5)
-        return batch
-
     worker = BatchWorker(
-        "m", blocked, max_batch_size=4, max_delay_ms=0, queue_size=16, concurrency=2
+        "m", gated(gate, ran), max_batch_size=4, max_delay_ms=0, queue_size=16, concurrency=2
     )
     async with started(worker) as w:
         try:
@@ -256,13 +258,13 @@ async def test_concurrency_runs_batches_side_by_side_and_forms_the_next_when_one
 @pytest.mark.parametrize("concurrency", [1, 2])
 async def test_stopping_fails_the_batches_in_flight_as_overloaded(concurrency: int) -> None:
     gate = threading.Event()
-
-    def blocked(batch: list[int]) -> list[int]:
-        gate.wait(5)
-        return batch
-
     w = BatchWorker(
-        "m", blocked, max_batch_size=1, max_delay_ms=0, queue_size=8, concurrency=concurrency
+        "m",
+        gated(gate, []),
+        max_batch_size=1,
+        max_delay_ms=0,
+        queue_size=8,
+        concurrency=concurrency,
     )
     await w.start()
     try:
