@@ -33,7 +33,9 @@ RUN --mount=type=secret,id=build-ca,target=/run/secrets/build-ca \
     && pip install --no-cache-dir . \
     && pip uninstall --yes --quiet pip setuptools wheel \
     && find /opt/venv -depth -type d -path "*/site-packages/*" -name tests -exec rm -rf {} + \
-    && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn"
+    && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn" \
+    && NUMBA_CACHE_DIR=/opt/numba-cache python -c \
+       "from service.geometry import pnp_kernels; pnp_kernels.warm_up()"
 
 # --- runtime: the venv, the model store, an unprivileged user -------------------------
 FROM ${RUNTIME_IMAGE} AS runtime
@@ -44,6 +46,11 @@ RUN groupadd --system --gid 10001 sextant \
     && useradd --system --uid 10001 --gid sextant --no-create-home \
        --home-dir /nonexistent --shell /usr/sbin/nologin sextant
 COPY --from=build /opt/venv /opt/venv
+# The geometry kernels as numba compiled them at build time. numba caches only where it can
+# write, and the root file system may be read-only (--read-only --tmpfs /tmp): `sextant serve`
+# copies them into NUMBA_CACHE_DIR under /tmp (SEXTANT_KERNEL_CACHE_SEED), so a container
+# compiles nothing unless its CPU differs from the build machine's (then once, ~10-20 s).
+COPY --from=build /opt/numba-cache /opt/numba-cache
 # The bundled store, read-only to the service user. Mount your own over it with
 # -v /path/to/store:/app/model_store:ro (no VOLUME here: an anonymous volume would keep
 # serving stale models after an image upgrade).
@@ -53,7 +60,9 @@ ENV PATH=/opt/venv/bin:$PATH \
     PYTHONUNBUFFERED=1 \
     SEXTANT_HOST=0.0.0.0 \
     SEXTANT_PORT=8080 \
-    SEXTANT_STORE=/app/model_store
+    SEXTANT_STORE=/app/model_store \
+    NUMBA_CACHE_DIR=/tmp/numba-cache \
+    SEXTANT_KERNEL_CACHE_SEED=/opt/numba-cache
 WORKDIR /app
 USER 10001:10001
 EXPOSE 8080

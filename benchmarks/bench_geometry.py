@@ -285,26 +285,27 @@ def current_solvers() -> SimpleNamespace:
 
 
 def solvers_at(rev: str) -> SimpleNamespace:
-    """The solvers as they were at git revision ``rev``: each module of SOLVER_MODULES is loaded
-    from ``git show rev:service/geometry/<module>.py`` under a private name (the modules it
-    imports, e.g. the guards, are this tree's)."""
-    mods: dict[str, object] = {}
+    """The solvers as they were at git revision ``rev``: the whole ``service/geometry`` package
+    of that revision, loaded under a private package name (its imports of its own modules
+    rewritten to that name; those of the rest of ``service``, e.g. the errors, are this
+    tree's)."""
     tmp = Path(tempfile.mkdtemp(prefix="bench_ref_"))
-    for m in SOLVER_MODULES:
+    pkg = "_bench_ref_geometry"
+    (tmp / pkg).mkdir()
+    names = subprocess.run(
+        ["git", "ls-tree", "--name-only", f"{rev}:service/geometry"],
+        cwd=ROOT, check=True, capture_output=True, text=True,
+    ).stdout.split()  # fmt: skip
+    for name in names:
+        if not name.endswith(".py"):
+            continue
         src = subprocess.run(
-            ["git", "show", f"{rev}:service/geometry/{m}.py"],
+            ["git", "show", f"{rev}:service/geometry/{name}"],
             cwd=ROOT, check=True, capture_output=True, text=True,
         ).stdout  # fmt: skip
-        path = tmp / f"{m}.py"
-        path.write_text(src)
-        name = f"_bench_ref_{m}"
-        spec = importlib.util.spec_from_file_location(name, path)
-        assert spec is not None and spec.loader is not None  # noqa: S101 - a benchmark tool
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[name] = mod  # dataclasses look their module up
-        spec.loader.exec_module(mod)
-        mods[m] = mod
-    return _solvers(mods)
+        (tmp / pkg / name).write_text(src.replace("service.geometry", pkg))
+    sys.path.insert(0, str(tmp))
+    return _solvers({m: importlib.import_module(f"{pkg}.{m}") for m in SOLVER_MODULES})
 
 
 def _solvers(mods: Mapping[str, object]) -> SimpleNamespace:

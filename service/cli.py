@@ -20,6 +20,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     from service.api.app import create_app
     from service.api.connections import guarded_protocol
+    from service.geometry._jit import seed_cache
     from service.logs import configure_logging
     from service.settings import load_settings
 
@@ -29,6 +30,9 @@ def _serve(args: argparse.Namespace) -> int:
     settings = load_settings(args.config, **overrides)
     configure_logging(settings.log_level)
     log = logging.getLogger("sextant")
+    seed = os.environ.get("SEXTANT_KERNEL_CACHE_SEED")
+    if seed and seed_cache(Path(seed)):
+        log.info("geometry kernels: numba cache seeded from %s", seed)
     try:
         app = create_app(settings)
     except SextantError as exc:

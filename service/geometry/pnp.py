@@ -18,17 +18,21 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import all_finite, as_intrinsics, as_points, as_weights
+from service.geometry.pnp_kernels import p3p_chunk_best
+from service.geometry.pnp_minimal import posit
 from service.geometry.ransac import adaptive_iterations
-from service.geometry.reprojection import Reprojection, refine_lm, rotations, sq_errors_batch
+from service.geometry.reprojection import Reprojection, refine_lm
 
 __all__ = ["PnPResult", "solve_pnp_ransac", "solve_pnp_uncertainty"]
 
-# A minimal sample is 3 points: AP3P (cv2.solveP3P, ~10 us on OpenCV 5.1 against ~26 us for a
-# 4-point EPnP) gives up to 4 poses, and all are scored on every point (instead of letting a 4th
-# point pick one), so the adaptive count is that of 3-point samples. Local optimisation (an
-# SQPnP solve on the inliers of each new best hypothesis) makes up for their noisier poses.
+# A minimal sample is 3 points: P3P (Grunert's, compiled with the scoring in
+# pnp_kernels.p3p_chunk_best: ~2 us a sample against ~10 us for OpenCV's AP3P call alone) gives up
+# to 4 poses, and all are scored on every point (instead of letting a 4th point pick one), so the
+# adaptive count is that of 3-point samples. Local optimisation (an SQPnP solve on the inliers of
+# each new best hypothesis) makes up for their noisier poses.
 _SAMPLE = 3
 _CHUNK = 16  # samples solved between two adaptive-stopping checks
+_POSIT_ITERATIONS = 20  # POSIT's cap (it converges in a handful on a keypoint crop's object)
 _COLLINEAR_RATIO = 1e-6
 _SEED_SHARE = 2.0 / 3.0  # the confidence seed solves with this share of the top-weighted points
 _SEED_MIN = 6  # ... and at least this many (SQPnP is steadier, and faster, above its minimum)
@@ -116,7 +120,7 @@ def _solve(
 class _Search:
     """The best hypothesis so far, by MSAC cost ``sum min(e_i^2, thr^2)``."""
 
-    __slots__ = ("prob", "thr2", "x", "cost", "e2", "inliers", "count", "buf")
+    __slots__ = ("prob", "thr2", "x", "cost", "e2", "inliers", "count", "polished")
 
     def __init__(self, prob: Reprojection, thr2: float) -> None:
         self.prob, self.thr2 = prob, thr2
@@ -125,50 +129,66 @@ class _Search:
         self.e2: NDArray[np.float64] = _NO_ERRORS
         self.inliers: NDArray[np.bool_] = _NO_INLIERS
         self.count = 0
-        self.buf: NDArray[np.float64] | None = None  # the evaluation at x, when there is one
+        self.polished = False  # x is the weighted LM optimum over every point
 
-    def offer(self, x: NDArray[np.float64] | None) -> bool:
-        """Score the pose ``x`` (6, 1) on every point and keep it if it is the best so far."""
+    def offer(
+        self,
+        x: NDArray[np.float64] | None,
+        e2: NDArray[np.float64] | None = None,
+        *,
+        polished: bool = False,
+    ) -> bool:
+        """Score the pose ``x`` (6, 1) on every point (``e2``: its squared errors, when known)
+        and keep it if it is the best so far; ``polished``: ``x`` is the weighted LM optimum
+        over every point (the refinement has nothing to add if all are inliers)."""
         if x is None:
             return False
-        buf = self.prob.evaluate(x, self.prob.buffer())
-        e2, _ = self.prob.sq_errors(buf[:, 6], buf)
+        if e2 is None:
+            e2 = self.prob.sq_errors(x)
         cost = float(np.add.reduce(np.minimum(e2, self.thr2)))
         if not cost < self.cost:  # NaN (a non-finite pose) included
             return False
-        self._keep(x, cost, e2, buf)
+        self._keep(x, cost, e2, polished)
         return True
 
     def _keep(
-        self,
-        x: NDArray[np.float64],
-        cost: float,
-        e2: NDArray[np.float64],
-        buf: NDArray[np.float64] | None,
+        self, x: NDArray[np.float64], cost: float, e2: NDArray[np.float64], polished: bool = False
     ) -> None:
-        self.x, self.cost, self.e2, self.buf = x, cost, e2, buf
+        self.x, self.cost, self.e2, self.polished = x, cost, e2, polished
         self.inliers = e2 < self.thr2
         self.count = int(np.count_nonzero(self.inliers))
 
-    def local_optimisation(self) -> bool:
-        """Offer the SQPnP solve on the best hypothesis' inliers (LO-RANSAC); True if kept."""
+    def fit(
+        self, weights: NDArray[np.float64], rows: NDArray[np.bool_] | NDArray[np.intp] | None = None
+    ) -> bool:
+        """Offer the pose that POSIT and then weighted LM fit to the ``rows`` (a mask or
+        indices; None: every point) with ``weights`` (n,); where POSIT does not apply (coplanar
+        rows), OpenCV's SQPnP solve of the rows. True if kept."""
+        prob = self.prob
+        if rows is None:
+            w = weights
+        else:
+            w = np.zeros(prob.n)
+            w[rows] = weights[rows]
+        ok, R, t = posit(prob.P, prob.uv, prob.K, w, _POSIT_ITERATIONS)
+        if not ok:
+            return self.offer(_solve(prob, rows, cv2.SOLVEPNP_SQPNP))
+        x = np.concatenate((np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64), t.reshape(3, 1)))
+        x, e2 = refine_lm(prob, x, weights=w)
+        return self.offer(x, e2, polished=rows is None)
+
+    def local_optimisation(self, weights: NDArray[np.float64]) -> bool:
+        """Offer the fit to the best hypothesis' inliers (LO-RANSAC); True if kept."""
         if _SEED_MIN <= self.count < self.prob.n:
-            return self.offer(_solve(self.prob, self.inliers, cv2.SOLVEPNP_SQPNP))
+            return self.fit(weights, self.inliers)
         return False
 
     def ransac(
-        self,
-        uv: NDArray[np.float64],
-        K: NDArray[np.float64],
-        w: NDArray[np.float64] | None,
-        *,
-        iterations: int,
-        confidence: float,
-        seed: int,
+        self, w: NDArray[np.float64] | None, *, iterations: int, confidence: float, seed: int
     ) -> None:
-        """Minimal-sample hypotheses drawn by weight, scored in batches against ``uv`` (n, 2)
-        through the full ``K``, each new best one re-solved on its inliers; as many as the
-        adaptive count asks, at most ``iterations``."""
+        """Minimal-sample hypotheses drawn by weight, scored in chunks, each new best one
+        re-solved on its inliers; as many as the adaptive count asks, at most ``iterations``."""
+        prob = self.prob
         n = self.prob.n
         rng = np.random.default_rng(seed)
         needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
@@ -179,43 +199,16 @@ class _Search:
             if w is not None:
                 # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement.
                 keys = keys / w
-            samples = np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE]
+            samples = np.ascontiguousarray(np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE])
             done += m
-            poses = _minimal_poses(self.prob, samples)
-            if poses is None:
-                continue
-            rv, tv = poses
-            e2b = sq_errors_batch(self.prob.P, uv, K, rotations(rv), tv)
-            costs = np.add.reduce(np.minimum(e2b, self.thr2), axis=1)
-            costs[np.isnan(costs)] = np.inf  # a non-finite pose (argmin would pick a NaN)
-            h = int(np.argmin(costs))
-            if costs[h] < self.cost:
-                x = np.concatenate((rv[h], tv[h])).reshape(6, 1)
-                self._keep(x, float(costs[h]), e2b[h], None)
-                self.local_optimisation()
+            cost, R, t = p3p_chunk_best(prob.P, prob.uv, prob.K, samples, self.thr2)
+            if cost < self.cost:
+                x = np.concatenate(
+                    (np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64), t.reshape(3, 1))
+                )
+                self._keep(x, cost, prob.sq_errors(x))
+                self.local_optimisation(np.ones(n) if w is None else w)
                 needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
-
-
-def _minimal_poses(
-    prob: Reprojection, samples: NDArray[np.intp]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
-    """Every pose AP3P finds for each 3-point sample (``samples`` (m, 3) rows of ``prob``): the
-    Rodrigues vectors (H, 3) and translations (H, 3), mm; None when there is none."""
-    rvecs: list[NDArray[np.float64]] = []
-    tvecs: list[NDArray[np.float64]] = []  # (3, 1) each
-    Ps, uvs, K = prob.P[samples], prob.uv_cv[samples], prob.K_cv
-    for i in range(samples.shape[0]):
-        try:
-            count, rv, tv = cv2.solveP3P(Ps[i], uvs[i], K, None, flags=cv2.SOLVEPNP_AP3P)
-        except cv2.error:
-            continue
-        if count:
-            rvecs += map(np.asarray, rv)
-            tvecs += map(np.asarray, tv)
-    if not rvecs:
-        return None
-    H = len(rvecs)
-    return np.concatenate(rvecs).reshape(H, 3), np.concatenate(tvecs).reshape(H, 3)
 
 
 def _finish(
@@ -308,22 +301,23 @@ def solve_pnp_ransac(
     prob = Reprojection(P, uv, Km)
 
     search = _Search(prob, float(reprojection_px) ** 2)
-    search.offer(_solve(prob, None, cv2.SOLVEPNP_SQPNP))
+    weights = np.ones(n) if w is None else w
+    search.fit(weights)
     if search.count < n:
         accept = max(min_inliers, math.ceil(seed_accept_ratio * n))
         top = max(_SEED_MIN, math.ceil(_SEED_SHARE * n))
         if w is not None and top < n and np.minimum.reduce(w) < np.maximum.reduce(w):
-            search.offer(_solve(prob, np.argpartition(-w, top - 1)[:top], cv2.SOLVEPNP_SQPNP))
+            search.fit(weights, np.argpartition(-w, top - 1)[:top])
         if search.count < accept:
-            search.local_optimisation()
+            search.local_optimisation(weights)
         if search.count < accept and n > _SAMPLE:
-            search.ransac(uv, Km, w, iterations=iterations, confidence=confidence, seed=seed)
+            search.ransac(w, iterations=iterations, confidence=confidence, seed=seed)
     if search.x is None or search.count < min_inliers:
         raise SolverFailed(
             f"PnP-RANSAC found no pose with {min_inliers} inliers within {reprojection_px} px"
         )
     x, e2, inliers, count = search.x, search.e2, search.inliers, search.count
-    if refine:
+    if refine and not (search.polished and count == n):
         x, e2, inliers, count = _refine(search, x, w, min_inliers)
     return _finish(x, e2, inliers, count, usable_idx, n_total, min_inliers)
 
@@ -365,22 +359,20 @@ def _refine(
     re-selection of the inliers at the refined pose, and once more if they changed; returns
     ``(x, e2, inliers, count)``."""
     prob, n = search.prob, search.prob.n
-    inliers, count, buf = search.inliers, search.count, search.buf
-    e2 = search.e2
+    inliers, count, e2 = search.inliers, search.count, search.e2
     for _ in range(2):
         if w is None:
             wts = inliers.astype(np.float64)
         else:
             wts = w if count == n else w * inliers
-        x, r, buf = refine_lm(prob, x, buf, weights=wts)
-        e2, _ = prob.sq_errors(r, buf)
+        x, e2 = refine_lm(prob, x, weights=wts)
         new = e2 < search.thr2
         new_count = int(np.count_nonzero(new))
         if new_count == count and (count == n or bool((new == inliers).all())):
             break
         if new_count < min_inliers:
             break  # keep the refined set
-        inliers, count, buf = new, new_count, None
+        inliers, count = new, new_count
     return x, e2, inliers, count
 
 
@@ -475,6 +467,5 @@ def solve_pnp_uncertainty(
     P, uv = P_all[idx], uv_all[idx]
     _check_spread(_spread(P, uv))
     prob = Reprojection(P, uv, Km)
-    x, r, buf = refine_lm(prob, np.concatenate((rvec0, t0)), whiten=W_all[idx])
-    e2, _ = prob.sq_errors(r, buf)
+    x, e2 = refine_lm(prob, np.concatenate((rvec0, t0)), whiten=W_all[idx])
     return _finish(x, e2, np.ones(idx.size, dtype=bool), idx.size, idx, n_total, 4)

@@ -9,7 +9,6 @@ from hypothesis import strategies as st
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry import pnp as pnp_module
 from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
-from service.geometry.reprojection import rotations, sq_errors_batch
 from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
 from service.testing.keypoints import keypoint_model_output
 from tests.geometry.conftest import APE_BOX_MM, K_LMO, project, random_pose
@@ -198,7 +197,7 @@ def test_confident_keypoints_seed_the_solve(seed: int, monkeypatch: pytest.Monke
     def no_sampling(*args: object) -> None:
         raise AssertionError("RANSAC sampled minimal sets")
 
-    monkeypatch.setattr(pnp_module, "_minimal_poses", no_sampling)
+    monkeypatch.setattr(pnp_module, "p3p_chunk_best", no_sampling)
     res = solve_pnp_ransac(KP, uv, K_LMO, weights=w)
     assert not res.inlier_mask[out].any() and res.num_inliers == 7
     np.testing.assert_array_equal(res.inlier_mask, full.inlier_mask)
@@ -252,21 +251,15 @@ def test_refined_pose_is_a_weighted_least_squares_optimum() -> None:
             assert cost(res.R_cam_from_obj, res.t_cam_from_obj_mm + sign * 0.01 * axis) > best
 
 
-def test_batched_scoring_matches_per_pose_projection() -> None:
-    rng = np.random.default_rng(5)
-    rvecs = rng.normal(size=(7, 3))
-    rvecs[0] = 0.0
-    Rs = rotations(rvecs)
-    for rv, Rb in zip(rvecs, Rs, strict=True):
-        np.testing.assert_allclose(Rb, cv2.Rodrigues(rv)[0], atol=1e-12)
-    ts = np.column_stack([rng.uniform(-50, 50, (7, 2)), rng.uniform(300, 900, 7)])
-    ts[3, 2] = -500.0  # behind the camera
-    K = K_LMO.copy()
-    K[0, 1] = 2.0
-    P, uv = rng.uniform(-60, 60, (9, 3)), rng.uniform(0, 640, (9, 2))
-    e2 = sq_errors_batch(P, uv, K, Rs, ts)
-    for h in range(7):
-        X = P @ Rs[h].T + ts[h]
-        ref = ((project(P, Rs[h], ts[h], K) - uv) ** 2).sum(axis=1)
-        ref[X[:, 2] <= 0] = np.inf
-        np.testing.assert_allclose(e2[h], ref, rtol=1e-9)
+@pytest.mark.parametrize("outliers", [0, 2])
+def test_coplanar_points_solve_through_sqpnp(outliers: int) -> None:
+    """POSIT (the seed) needs non-coplanar points; a planar target falls back to SQPnP."""
+    rng = np.random.default_rng(12)
+    P = np.c_[rng.uniform(-60, 60, (10, 2)), np.zeros(10)]
+    R, t = random_pose(6)
+    uv = project(P, R, t, K_LMO)
+    uv[:outliers] += 50.0
+    res = solve_pnp_ransac(P, uv, K_LMO)
+    assert res.num_inliers == 10 - outliers
+    assert rotation_angle_deg(res.R_cam_from_obj, R) < 1e-4
+    np.testing.assert_allclose(res.t_cam_from_obj_mm, t, atol=1e-3)
