@@ -35,7 +35,7 @@ RUN --mount=type=secret,id=build-ca,target=/run/secrets/build-ca \
     && find /opt/venv -depth -type d -path "*/site-packages/*" -name tests -exec rm -rf {} + \
     && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn" \
     && NUMBA_CACHE_DIR=/opt/numba-cache python -c \
-       "from service.geometry import pnp_kernels; pnp_kernels.warm_up()"
+       "from service.geometry import backproject, pnp_kernels; pnp_kernels.warm_up(); backproject.warm_up()"
 
 # --- runtime: the venv, the model store, an unprivileged user -------------------------
 FROM ${RUNTIME_IMAGE} AS runtime

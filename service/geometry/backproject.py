@@ -16,10 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, DepthError, ShapeError
 from service.geometry._guards import as_intrinsics, as_mask
-
-_BAND_PIXELS = 8192  # pixels per band of rows: (band, W, 3) float32 buffers of ~100 KB
-_POINT = np.dtype((np.void, 12))  # one point's 3 float32 as a single item
-_PIXEL = np.dtype((np.void, 8))  # one pixel's 2 int32 as a single item
+from service.geometry._jit import kernel
 
 __all__ = [
     "backproject_depth",
@@ -27,6 +24,7 @@ __all__ = [
     "box_pixel_window",
     "sample_indices",
     "sample_points",
+    "warm_up",
 ]
 
 
@@ -100,7 +98,6 @@ def _backproject(
     Km = as_intrinsics(K)
     x0, y0, x1, y1 = box_pixel_window(d.shape, box_xyxy)
     win = d[y0:y1, x0:x1]
-    h, w = win.shape
     scale_m = np.float32(depth_scale_mm / 1000.0)
     with np.errstate(invalid="ignore"):
         valid = win > 0  # NaN compares False
@@ -116,44 +113,45 @@ def _backproject(
     # normalised image coordinates of each column / row; skew is folded into x
     y_row = (np.arange(y0, y1, dtype=np.float32) - np.float32(cy)) * np.float32(1.0 / fy)
     x_col = (np.arange(x0, x1, dtype=np.float32) - np.float32(cx)) * np.float32(1.0 / fx)
-    pts = np.empty((int(np.count_nonzero(valid)), 3), dtype=np.float32)
-    uv = np.empty((pts.shape[0], 2), dtype=np.int32) if with_pixels else None
-    # Bands of rows: fill a small dense (rows, w, 3) buffer, reused across bands, and copy its
-    # valid entries straight into the output. Far faster in numpy than np.nonzero plus
-    # per-coordinate gathers, and the buffers stay in cache instead of being fresh,
-    # page-faulting image-sized temporaries. Each point is copied as one 12-byte item (a void
-    # view of its 3 floats): boolean indexing of items is faster than np.compress of rows.
-    band = max(1, min(h, _BAND_PIXELS // max(w, 1)))
-    dense = np.empty((band, w, 3), dtype=np.float32)
-    dense_items = dense.reshape(-1, 3).view(_POINT).reshape(-1)
-    pts_items = pts.view(_POINT).reshape(-1)
-    grid = np.empty((band, w, 2), dtype=np.int32) if with_pixels else None
-    if grid is not None and uv is not None:
-        grid[..., 0] = np.arange(x0, x1, dtype=np.int32)[None, :]
-        grid_items = grid.reshape(-1, 2).view(_PIXEL).reshape(-1)
-        uv_items = uv.view(_PIXEL).reshape(-1)
-    pos = 0
-    for r0 in range(0, h, band):
-        r1 = min(h, r0 + band)
-        rows = r1 - r0
-        keep = valid[r0:r1].reshape(-1)
-        n_band = int(np.count_nonzero(keep))
-        if n_band == 0:
-            continue
-        buf = dense[:rows]
-        np.multiply(win[r0:r1], scale_m, out=buf[..., 2], dtype=np.float32, casting="unsafe")
-        x_n = x_col[None, :]
-        if skew != 0.0:
-            x_n = x_n - np.float32(skew / fx) * y_row[r0:r1, None]
-        np.multiply(buf[..., 2], x_n, out=buf[..., 0])
-        np.multiply(buf[..., 2], y_row[r0:r1, None], out=buf[..., 1])
-        pts_items[pos : pos + n_band] = dense_items[: rows * w][keep]
-        if uv is not None and grid is not None:
-            gbuf = grid[:rows]
-            gbuf[..., 1] = np.arange(y0 + r0, y0 + r1, dtype=np.int32)[:, None]
-            uv_items[pos : pos + n_band] = grid_items[: rows * w][keep]
-        pos += n_band
-    return pts, uv
+    count = int(np.count_nonzero(valid))
+    pts = np.empty((count, 3), dtype=np.float32)
+    uv = np.empty((count if with_pixels else 0, 2), dtype=np.int32)
+    _fill(d, y0, x0, valid, x_col, y_row, scale_m, np.float32(skew / fx), pts, uv)
+    return pts, (uv if with_pixels else None)
+
+
+@kernel
+def _fill(
+    depth: NDArray[np.generic],
+    y0: int,
+    x0: int,
+    valid: NDArray[np.bool_],
+    x_col: NDArray[np.float32],
+    y_row: NDArray[np.float32],
+    scale_m: np.float32,
+    shear: np.float32,
+    pts: NDArray[np.float32],
+    uv: NDArray[np.int32],
+) -> None:
+    """Write the points of the ``valid`` (h, w) pixels of the window at ``(y0, x0)`` of
+    ``depth`` into ``pts`` (and their pixels into ``uv`` unless it has no rows), row-major, in
+    float32 with the formula's operations in numpy's order (the same bits as the array
+    expression ``z * (x_col - shear * y_row)``)."""
+    k = 0
+    pixels = uv.shape[0] > 0
+    for r in range(valid.shape[0]):
+        yn = y_row[r]
+        xs = shear * yn
+        for c in range(valid.shape[1]):
+            if valid[r, c]:
+                z = np.float32(depth[y0 + r, x0 + c]) * scale_m
+                pts[k, 0] = z * (x_col[c] - xs)
+                pts[k, 1] = z * yn
+                pts[k, 2] = z
+                if pixels:
+                    uv[k, 0] = x0 + c
+                    uv[k, 1] = y0 + r
+                k += 1
 
 
 def backproject_depth(
@@ -224,3 +222,10 @@ def sample_points(pts: ArrayLike, n: int, *, seed: int = 0) -> NDArray[np.floati
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ShapeError(f"pts must have shape (N, 3), got {arr.shape}", field="pts")
     return arr[sample_indices(arr.shape[0], n, seed=seed)]
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the back-projection of each depth dtype."""
+    K = np.array([[500.0, 0.0, 4.0], [0.0, 500.0, 4.0], [0.0, 0.0, 1.0]])
+    for dtype in (np.uint16, np.float32, np.float64):
+        backproject_depth_with_pixels(np.ones((8, 8), dtype=dtype), K, 1.0)
