@@ -108,8 +108,48 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
                 single["p50_ms"] <= 60.0,
             )
         )
+    out += geometry_targets(r.get("geometry"))
     if "gpu" in r:
         out.append(gpu_target(r["gpu"]))
+    return out
+
+
+def geometry_targets(text: str | None) -> list[tuple[str, str, bool | None]]:
+    """The geometry core's targets from bench_geometry.py's output (median wall time of a
+    call, the same run as the rest of the report)."""
+    us: dict[str, float] = {}
+    for line in (text or "").splitlines():
+        parts = line.split()
+        if len(parts) == 2 and not line.startswith("#"):
+            try:
+                us[parts[0]] = float(parts[1])
+            except ValueError:
+                continue
+    out: list[tuple[str, str, bool | None]] = []
+    if "pnp_ransac_lm_9" in us:
+        v = us["pnp_ransac_lm_9"]
+        out.append(("PnP-RANSAC+LM (9 points, 1 px noise) <= 60 us", f"{v:.1f} us", v <= 60.0))
+    if "icp_depth_2000" in us:
+        v = us["icp_depth_2000"] / 1000.0
+        others = "; ".join(
+            f"{label} {us[name] / 1000.0:.1f} ms"
+            for name, label in (
+                ("icp_2000_normals_given", "point-set ICP (KD-tree), normals given"),
+                ("icp_2000", "with the normals estimated"),
+            )
+            if name in us
+        )
+        out.append(
+            (
+                "ICP (2,000 points, point-to-plane) <= 10 ms",
+                f"{v:.1f} ms against the depth image (what the service runs)"
+                + (f"; {others}" if others else ""),
+                v <= 10.0,
+            )
+        )
+    if "backproject_640x480" in us:
+        v = us["backproject_640x480"] / 1000.0
+        out.append(("back-projection of a full 640x480 frame <= 2 ms", f"{v:.2f} ms", v <= 2.0))
     return out
 
 

@@ -6,7 +6,7 @@ import httpx
 import pytest
 
 from benchmarks.naive_app import create_naive_app
-from benchmarks.perf_markdown import evaluate_targets
+from benchmarks.perf_markdown import evaluate_targets, geometry_targets
 from service.testing.stores import Scenario
 
 
@@ -51,6 +51,20 @@ def test_targets_are_judged_from_the_sections() -> None:
     assert met[c1] is False and met[solve] is False and met[cost] is False
     r["inprocess"][0]["throughput_fps"] = 60.0
     assert {name: ok for name, _, ok in evaluate_targets(r)}[raw] is False
+
+
+def test_geometry_targets_are_read_from_bench_geometry_output() -> None:
+    text = (
+        "# machine: test\npnp_ransac_lm_9 58.0\nicp_2000 15609.3\n"
+        "icp_2000_normals_given 10659.1\nicp_depth_2000 6889.6\nbackproject_640x480 2100.0\n"
+        "# pnp_ransac_lm_9 cpu_us=57.0 min_us=50.0\n"
+    )
+    met = {name: (ok, detail) for name, detail, ok in geometry_targets(text)}
+    assert met["PnP-RANSAC+LM (9 points, 1 px noise) <= 60 us"] == (True, "58.0 us")
+    ok, detail = met["ICP (2,000 points, point-to-plane) <= 10 ms"]
+    assert ok and detail.startswith("6.9 ms against the depth image") and "10.7 ms" in detail
+    assert met["back-projection of a full 640x480 frame <= 2 ms"] == (False, "2.10 ms")
+    assert geometry_targets(None) == [] and geometry_targets("(exit 1)\nboom") == []
 
 
 @pytest.mark.parametrize("kind", ["keypoints2d", "keypoints3d"])
