@@ -37,14 +37,15 @@ def kernel(fn: F) -> F:
 
 def seed_cache(seed: Path, cache_dir: str | None = None) -> bool:
     """Copy the numba cache files under ``seed`` (made by a build on another file system) into
-    ``cache_dir`` (default ``NUMBA_CACHE_DIR``) unless it already has files; True if copied.
-    numba uses a cached kernel only where its source file and the CPU match, and compiles (and
-    caches) the others, so a stale or foreign seed costs a compilation, never a wrong result."""
+    ``cache_dir`` (default ``NUMBA_CACHE_DIR``) unless it already has files (the empty folders
+    numba makes as the kernels' module is imported do not count); True if copied. numba uses a
+    cached kernel only where its source file and the CPU match, and compiles (and caches) the
+    others, so a stale or foreign seed costs a compilation, never a wrong result."""
     target = cache_dir or os.environ.get("NUMBA_CACHE_DIR")
     if not target or not seed.is_dir():
         return False
     dest = Path(target)
-    if dest.is_dir() and any(dest.iterdir()):
+    if dest.is_dir() and any(p.is_file() for p in dest.rglob("*")):
         return False
     try:
         shutil.copytree(seed, dest, dirs_exist_ok=True)

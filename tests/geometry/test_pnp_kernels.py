@@ -114,6 +114,7 @@ def test_seed_cache_copies_into_an_empty_cache_only(tmp_path: Path) -> None:
     (seed / "sub").mkdir(parents=True)
     (seed / "sub" / "k.nbi").write_bytes(b"index")
     cache = tmp_path / "cache"
+    (cache / "sub").mkdir(parents=True)  # what numba makes as the kernels are imported
     assert seed_cache(seed, str(cache))
     assert (cache / "sub" / "k.nbi").read_bytes() == b"index"
     (seed / "sub" / "k.nbi").write_bytes(b"newer")
