@@ -37,7 +37,7 @@ RUN --mount=type=secret,id=build-ca,target=/run/secrets/build-ca \
     && cd / \
     && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn" \
     && NUMBA_CACHE_DIR=/opt/numba-cache python -c \
-       "from service.geometry import backproject, pnp_kernels; pnp_kernels.warm_up(); backproject.warm_up()"
+       "from service.geometry import kernels; kernels.warm_up()"
 
 # --- runtime: the venv, the model store, an unprivileged user -------------------------
 FROM ${RUNTIME_IMAGE} AS runtime

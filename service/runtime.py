@@ -16,7 +16,7 @@ from typing import Any
 from service.batching.tensors import WithTensorRows
 from service.batching.worker import BatchObserver, BatchWorker
 from service.errors import SettingsError, UnknownPipeline, echo
-from service.geometry import backproject, pnp_kernels
+from service.geometry import kernels
 from service.io.images import DEPTH_BYTES_PER_PIXEL, RGB_BYTES_PER_PIXEL
 from service.io.memory import DecodeBudget
 from service.pipeline.models import DetectorBatch, PoseBatch, batch_function
@@ -167,11 +167,10 @@ class Runtime:
         return p
 
     def warm_up(self) -> None:
-        """The geometry's compiled kernels (PnP, back-projection: compiled now, or loaded from
-        numba's cache), then one call per model (per session of a lane session) at each of
+        """The geometry's compiled kernels (compiled now, or loaded from numba's cache), then
+        one call per model (per session of a lane session) at each of
         :func:`warmup_sizes` of its max_batch_size."""
-        pnp_kernels.warm_up()
-        backproject.warm_up()
+        kernels.warm_up()
         for name, batcher in self._batchers.items():
             job = batcher.warmup_job()
             session = self.store.models[name].session

@@ -40,9 +40,11 @@ from service.geometry._guards import (
     as_vector,
     require_finite_pose,
 )
+from service.geometry._jit import kernel
 from service.geometry.normals import estimate_normals
+from service.geometry.pnp_kernels import rotation_matrix, solve6
 
-__all__ = ["IcpResult", "refine_icp", "refine_icp_depth"]
+__all__ = ["IcpResult", "refine_icp", "refine_icp_depth", "warm_up"]
 
 _COARSE_POINTS = 500  # model points per coarse iteration (large models only)
 # Switch to all points once an update moves points less than this (or 3 x the tolerance): the
@@ -257,24 +259,24 @@ def refine_icp_depth(
     surface = _DepthSurface(D, Km, search_px)
     centroid = Pm.mean(axis=0)
     radius = math.sqrt(float(((Pm - centroid) ** 2).sum(axis=1).max()))
-    converged = False
-    it = 0
-    while it < iterations:
-        it += 1
-        X = Pm @ R.T + t
-        dist, partners = surface.partners(X)
-        close = np.flatnonzero(dist <= max_distance_mm)
-        if close.size < 3:
-            raise SolverFailed(
-                f"ICP: only {close.size} model points within {max_distance_mm} mm of the depth",
-                field="depth",
-            )
-        R, t, move = _trimmed_step(
-            R, t, X, partners, Nm, dist, close, trim_fraction, centroid, radius
+    R, t, it, converged, short = _depth_icp_loop(
+        surface.grid(),
+        np.ascontiguousarray(Pm),
+        np.ascontiguousarray(Nm),
+        np.ascontiguousarray(R),
+        np.ascontiguousarray(t),
+        float(max_distance_mm),
+        int(iterations),
+        float(trim_fraction),
+        float(tolerance_mm),
+        centroid,
+        radius,
+    )
+    if short >= 0:
+        raise SolverFailed(
+            f"ICP: only {short} model points within {max_distance_mm} mm of the depth",
+            field="depth",
         )
-        if move < tolerance_mm:
-            converged = True
-            break
     dist, _ = surface.partners(Pm @ R.T + t)
     ok = dist <= max_distance_mm  # a point with no depth around has its partner 1e9 mm away
     fitness = float(ok.mean())
@@ -314,30 +316,140 @@ class _DepthSurface:
         dv, du = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
         self._offsets = (dv * wp + du).reshape(1, -1)
 
+    def grid(self) -> tuple[Any, ...]:
+        """The grid and camera as :func:`_depth_partners` takes them."""
+        return (
+            self._x,
+            self._y,
+            self._z,
+            self._h,
+            self._w,
+            self._wp,
+            self._pad,
+            self._nowhere,
+            self._offsets.reshape(-1),
+            float(self._fx),
+            float(self._skew),
+            float(self._cx),
+            float(self._fy),
+            float(self._cy),
+        )
+
     def partners(self, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(dist, partners)`` for camera-frame points ``X`` (m, 3), mm: each point's nearest
         depth point among the pixels around the one it projects to, and the distance to it;
         a point with none (outside the image, no depth around) gets a partner ~1e9 mm away."""
-        z = X[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            y_n = X[:, 1] / z
+        dist = np.empty(X.shape[0])
+        q = np.empty((X.shape[0], 3))
+        _depth_partners(np.ascontiguousarray(X, dtype=np.float64), self.grid(), dist, q)
+        return dist, q
+
+
+@kernel
+def _depth_partners(
+    X: NDArray[np.float64], grid: tuple[Any, ...], dist: NDArray[np.float64], q: NDArray[np.float64]
+) -> None:
+    """Fill ``dist`` (m,) and ``q`` (m, 3) as :meth:`_DepthSurface.partners` returns them: the
+    nearest of the ``grid``'s points ``(xs, ys, zs)`` (flattened, padded by ``pad``, ``wp``
+    wide) among the ``offsets`` around the pixel each point of ``X`` projects to (``nowhere``
+    for a point behind the camera or outside the ``h`` x ``w`` image); the first of equals
+    wins."""
+    xs, ys, zs, h, w, wp, pad, nowhere, offsets, fx, skew, cx, fy, cy = grid
+    for i in range(X.shape[0]):
+        x0, x1, x2 = X[i, 0], X[i, 1], X[i, 2]
+        centre = nowhere
+        if x2 > 0.0:
+            yn = x1 / x2
             # pixel centres at integer coordinates, as service.geometry.backproject has them
-            u = np.rint((X[:, 0] / z) * self._fx + y_n * self._skew + self._cx)
-            v = np.rint(y_n * self._fy + self._cy)
-            inside = (z > 0) & (u >= 0) & (v >= 0) & (u < self._w) & (v < self._h)
-        centre = np.where(inside, (v + self._pad) * self._wp + (u + self._pad), self._nowhere)
-        idx = centre.astype(np.intp)[:, None] + self._offsets  # (m, c) pixels searched
-        d2 = np.zeros(idx.shape)
-        for plane, coord in ((self._x, X[:, 0]), (self._y, X[:, 1]), (self._z, X[:, 2])):
-            diff = np.take(plane, idx)
-            diff -= coord[:, None]
-            diff *= diff
-            d2 += diff
-        best = np.argmin(d2, axis=1)
-        rows = np.arange(X.shape[0])
-        pick = idx[rows, best]
-        q = np.stack((np.take(self._x, pick), np.take(self._y, pick), np.take(self._z, pick)), 1)
-        return np.sqrt(d2[rows, best]), q
+            u = np.rint((x0 / x2) * fx + yn * skew + cx)
+            v = np.rint(yn * fy + cy)
+            if u >= 0.0 and v >= 0.0 and u < w and v < h:
+                centre = (int(v) + pad) * wp + (int(u) + pad)
+        best, pick = np.inf, centre + offsets[0]
+        for o in offsets:
+            j = centre + o
+            dx, dy, dz = xs[j] - x0, ys[j] - x1, zs[j] - x2
+            d2 = dx * dx
+            d2 += dy * dy
+            d2 += dz * dz
+            if d2 < best:
+                best, pick = d2, j
+        dist[i] = math.sqrt(best)
+        q[i, 0], q[i, 1], q[i, 2] = xs[pick], ys[pick], zs[pick]
+
+
+@kernel
+def _depth_icp_loop(
+    grid: tuple[Any, ...],
+    Pm: NDArray[np.float64],
+    Nm: NDArray[np.float64],
+    R0: NDArray[np.float64],
+    t0: NDArray[np.float64],
+    max_distance_mm: float,
+    iterations: int,
+    trim_fraction: float,
+    tolerance_mm: float,
+    centroid: NDArray[np.float64],
+    radius: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int, bool, int]:
+    """The iterations of :func:`refine_icp_depth`: ``(R, t, iterations, converged, short)``,
+    ``short`` >= 0 (the number of close points) where fewer than 3 were close (-1 otherwise)."""
+    m = Pm.shape[0]
+    R, t = R0.copy(), t0.copy()
+    X = np.empty((m, 3))
+    dist = np.empty(m)
+    q = np.empty((m, 3))
+    A = np.empty((6, 6))
+    b = np.empty(6)
+    step = np.empty(6)
+    it = 0
+    while it < iterations:
+        it += 1
+        for i in range(m):
+            for a in range(3):
+                X[i, a] = R[a, 0] * Pm[i, 0] + R[a, 1] * Pm[i, 1] + R[a, 2] * Pm[i, 2] + t[a]
+        _depth_partners(X, grid, dist, q)
+        close = np.flatnonzero(dist <= max_distance_mm)
+        if close.size < 3:
+            return R, t, it, False, close.size
+        keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
+        if keep_n < close.size:  # the keep_n nearest
+            close = close[np.argsort(dist[close], kind="mergesort")[:keep_n]]
+        c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
+        # Gauss-Newton on sum ((x + omega x (x - c) + delta - q) . n)^2, n = R n_obj
+        M = np.zeros((7, 7))
+        row = np.empty(7)
+        for p in close:
+            n0 = R[0, 0] * Nm[p, 0] + R[0, 1] * Nm[p, 1] + R[0, 2] * Nm[p, 2]
+            n1 = R[1, 0] * Nm[p, 0] + R[1, 1] * Nm[p, 1] + R[1, 2] * Nm[p, 2]
+            n2 = R[2, 0] * Nm[p, 0] + R[2, 1] * Nm[p, 1] + R[2, 2] * Nm[p, 2]
+            r0, r1, r2 = X[p, 0] - c[0], X[p, 1] - c[1], X[p, 2] - c[2]
+            row[0], row[1], row[2] = r1 * n2 - r2 * n1, r2 * n0 - r0 * n2, r0 * n1 - r1 * n0
+            row[3], row[4], row[5] = n0, n1, n2
+            row[6] = (X[p, 0] - q[p, 0]) * n0 + (X[p, 1] - q[p, 1]) * n1 + (X[p, 2] - q[p, 2]) * n2
+            for a in range(7):
+                for k in range(a, 7):
+                    M[a, k] += row[a] * row[k]
+        trace = 0.0
+        for a in range(6):
+            trace += M[a, a]
+        for a in range(6):
+            for k in range(6):
+                A[a, k] = M[min(a, k), max(a, k)]
+            A[a, a] += _DAMPING * trace + 1e-300
+            b[a] = -M[a, 6]
+        if not solve6(A, b, step):
+            step[:] = 0.0
+        dR = rotation_matrix(step[:3])
+        R = dR @ R
+        t = dR @ (t - c) + c + step[3:]
+        # the pivot's move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 =
+        # sqrt(3 - tr dR)
+        rot_gap = math.sqrt(max(0.0, 3.0 - (dR[0, 0] + dR[1, 1] + dR[2, 2])))
+        move = math.sqrt(step[3] ** 2 + step[4] ** 2 + step[5] ** 2) + rot_gap * radius
+        if move < tolerance_mm:
+            return R, t, it, True, -1
+    return R, t, it, False, -1
 
 
 class _NearestCache:
@@ -475,3 +587,13 @@ def _plane_step(
         ok, step = cv2.solve(A, -M[:6, 6:7], flags=cv2.DECOMP_SVD)
     step6 = np.asarray(step, dtype=np.float64).reshape(6)
     return step6[:3].copy(), step6[3:].copy()
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the depth-image ICP on a small exact scene."""
+    K = np.array([[500.0, 0.0, 16.0], [0.0, 500.0, 16.0], [0.0, 0.0, 1.0]])
+    depth = np.full((32, 32), 500.0)
+    g = np.linspace(-10.0, 10.0, 5)
+    pts = np.array([(x, y, 0.0) for x in g for y in g])
+    normals = np.tile([0.0, 0.0, 1.0], (pts.shape[0], 1))
+    refine_icp_depth(pts, normals, depth, K, np.eye(3), np.array([0.5, -0.5, 502.0]))

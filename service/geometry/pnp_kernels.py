@@ -29,6 +29,7 @@ __all__ = [
     "pose_sq_errors",
     "refine_lm",
     "rotation_matrix",
+    "solve6",
     "sq_errors",
     "warm_up",
 ]
@@ -155,7 +156,7 @@ def _normal_equations(
 
 
 @kernel
-def _solve6(A: NDArray[np.float64], b: NDArray[np.float64], x: NDArray[np.float64]) -> bool:
+def solve6(A: NDArray[np.float64], b: NDArray[np.float64], x: NDArray[np.float64]) -> bool:
     """Solve ``A x = b`` (6 x 6, overwriting ``A`` and ``b``) by Gaussian elimination with
     partial pivoting; False when ``A`` is singular or the solution is not finite."""
     n = 6
@@ -219,7 +220,7 @@ def refine_lm(
         for a in range(6):
             A[a, a] = H[a, a] * (1.0 + lam) + 1e-12
         b[:] = g
-        if not _solve6(A, b, d):
+        if not solve6(A, b, d):
             break
         w[0], w[1], w[2] = -d[0], -d[1], -d[2]
         Rn = rotation_matrix(w) @ R

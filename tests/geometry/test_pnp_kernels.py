@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from service.geometry import pnp_kernels
+from service.geometry import kernels, pnp_kernels
 from service.geometry._jit import kernel, seed_cache
 from service.geometry.reprojection import Reprojection, refine_lm
 from tests.geometry.conftest import K_LMO, project, random_pose
@@ -121,3 +121,7 @@ def test_seed_cache_copies_into_an_empty_cache_only(tmp_path: Path) -> None:
     assert not seed_cache(seed, str(cache))  # a cache with files is the process's own
     assert (cache / "sub" / "k.nbi").read_bytes() == b"index"
     assert not seed_cache(tmp_path / "missing", str(tmp_path / "other"))
+
+
+def test_every_kernel_warms_up() -> None:
+    kernels.warm_up()

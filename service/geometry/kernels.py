@@ -1,0 +1,17 @@
+"""The geometry core's compiled kernels (:mod:`~service.geometry._jit`), warmed up together:
+what the service's start-up and the container image's build run, so that no request pays a
+compilation."""
+
+from __future__ import annotations
+
+from service.geometry import backproject, icp, pnp_kernels
+
+__all__ = ["warm_up"]
+
+
+def warm_up() -> None:
+    """Compile, or load from numba's cache, every kernel of the PnP solvers, the depth
+    back-projection and the depth-image ICP, for the argument types the service passes."""
+    pnp_kernels.warm_up()
+    backproject.warm_up()
+    icp.warm_up()
