@@ -259,12 +259,13 @@ def p3p_chunk_best(
     """The best of every P3P pose of the 3-point ``samples`` (m, 3) (rows of ``P``/``uv``) by
     MSAC cost ``sum_i min(e_i^2, thr2)`` over all n points: ``(cost, R, t)``, cost ``inf``
     when no sample gives a pose."""
-    Kinv = np.linalg.inv(K)
     n = P.shape[0]
     rays = np.empty((n, 3))
-    for i in range(n):
-        h = Kinv @ np.array([uv[i, 0], uv[i, 1], 1.0])
-        rays[i] = h / math.sqrt(h @ h)
+    for i in range(n):  # K^-1 (u, v, 1) of a pinhole K, normalised
+        y = (uv[i, 1] - K[1, 2]) / K[1, 1]
+        x = (uv[i, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        norm = math.sqrt(x * x + y * y + 1.0)
+        rays[i, 0], rays[i, 1], rays[i, 2] = x / norm, y / norm, 1.0 / norm
     best, R_best, t_best = np.inf, np.eye(3), np.zeros(3)
     P3 = np.empty((3, 3))
     r3 = np.empty((3, 3))

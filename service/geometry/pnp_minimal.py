@@ -230,9 +230,14 @@ def posit(
         A[3, 3] += w[i]
     for a in range(3):
         A[3, a] = A[a, 3]
+    for a in range(4):  # numba's LAPACK calls raise on a non-finite matrix: overflowed inputs
+        for b in range(4):
+            if not math.isfinite(A[a, b]):
+                return False, R, t
     # coplanar (or collinear) points leave the 3 x 3 scatter block singular
     scatter = A[:3, :3]
-    if not abs(np.linalg.det(scatter)) > 1e-9 * (np.trace(scatter) / 3.0) ** 3:
+    size = (np.trace(scatter) / 3.0) ** 3
+    if not (math.isfinite(size) and abs(np.linalg.det(scatter)) > 1e-9 * size):
         return False, R, t
     Ainv = np.linalg.inv(A)  # once: every iteration solves with the same matrix
     eps = np.zeros(n)

@@ -1,12 +1,14 @@
 from __future__ import annotations
 
+import contextlib
+
 import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from service.errors import DegenerateInput, ShapeError, SolverFailed
+from service.errors import DegenerateInput, GeometryError, ShapeError, SolverFailed
 from service.geometry import pnp as pnp_module
 from service.geometry.pnp import solve_pnp_ransac, solve_pnp_uncertainty
 from service.geometry.transforms import box_keypoints_mm, rotation_angle_deg
@@ -263,3 +265,15 @@ def test_coplanar_points_solve_through_sqpnp(outliers: int) -> None:
     assert res.num_inliers == 10 - outliers
     assert rotation_angle_deg(res.R_cam_from_obj, R) < 1e-4
     np.testing.assert_allclose(res.t_cam_from_obj_mm, t, atol=1e-3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([1e-200, 1e-30, 1e30, 1e150, 1e200, 1e300]))
+def test_extreme_coordinates_fail_as_solver_errors(seed: int, scale: float) -> None:
+    """Overflowing inputs reach the compiled kernels: they must come back as the solver's own
+    errors (a 4xx or a dropped object), never as numba's LinAlgError (a 500)."""
+    rng = np.random.default_rng(seed)
+    P = rng.uniform(-60, 60, (9, 3)) * scale
+    uv = rng.uniform(0, 640, (9, 2))
+    with np.errstate(all="ignore"), contextlib.suppress(GeometryError):
+        solve_pnp_ransac(P, uv, K_LMO, weights=rng.uniform(0.1, 1.0, 9))
