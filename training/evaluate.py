@@ -101,9 +101,10 @@ def recording_estimator(
     return estimate
 
 
-def first_frames(targets: Sequence[Target], frames: int | None) -> list[Target]:
-    """The targets of the first ``frames`` target images (by scene and image id); all if None."""
-    images = sorted({(t.scene_id, t.im_id) for t in targets})
+def first_frames(targets: Sequence[Target], frames: int | None, *, skip: int = 0) -> list[Target]:
+    """The targets of the first ``frames`` target images (by scene and image id) after the first
+    ``skip`` of them (validation frames beside the reported ones); all the rest if None."""
+    images = sorted({(t.scene_id, t.im_id) for t in targets})[skip:]
     keep = set(images if frames is None else images[:frames])
     return [t for t in targets if (t.scene_id, t.im_id) in keep]
 
@@ -114,6 +115,7 @@ def evaluate(
     split: str = "test",
     *,
     frames: int | None = None,
+    first_frame: int = 0,
     pipelines: Sequence[str] = PIPELINES,
     reports_dir: str | Path | None = None,
     threads: int | None = None,
@@ -126,13 +128,14 @@ def evaluate(
     ``scores["detector"]`` (``service.eval.detections.detector_recall``).
     """
     ds = open_dataset(data, split)
-    targets = first_frames(targets_from_gt(ds), frames)
+    targets = first_frames(targets_from_gt(ds), frames, skip=first_frame)
     images = sorted({(t.scene_id, t.im_id) for t in targets})
     gts = {img: ds.gt(*img) for img in images}
     summary: dict[str, Any] = {
         "dataset": str(data),
         "split": split,
         "frames": len(images),
+        "first_frame": first_frame,
         "pipelines": {},
     }
     settings = {} if threads is None else {"onnx": {"intra_op_threads": threads}}
@@ -272,6 +275,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", default="training/data/lmo_syn")
     ap.add_argument("--split", default="test")
     ap.add_argument("--frames", type=int, default=500)
+    ap.add_argument(
+        "--first-frame",
+        type=int,
+        default=0,
+        help="skip this many target images first (e.g. validation frames after the reported ones)",
+    )
     ap.add_argument("--store", default="model_store")
     ap.add_argument(
         "--pipeline",
@@ -294,6 +303,7 @@ def main(argv: list[str] | None = None) -> None:
         a.data,
         a.split,
         frames=a.frames,
+        first_frame=a.first_frame,
         pipelines=a.pipeline
         or [
             p

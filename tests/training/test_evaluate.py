@@ -134,6 +134,8 @@ def test_first_frames_keeps_whole_images() -> None:
     assert first_frames(tg, 1) == [Target(0, 0, 1, 1), Target(0, 0, 5, 2)]
     assert first_frames(tg, 2) == tg[:3]
     assert first_frames(tg, None) == tg
+    assert first_frames(tg, 1, skip=1) == [Target(0, 2, 1, 1)]
+    assert first_frames(tg, None, skip=3) == []
 
 
 def test_markdown_names_the_lmo_objects() -> None:
