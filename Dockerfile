@@ -26,17 +26,17 @@ WORKDIR /src
 COPY pyproject.toml README* ./
 COPY service ./service
 # Runtime dependencies only: no [test] / [train] extras, no torch; then no pip or setuptools and
-# none of the dependencies' own test suites. The checks at the end run from / so that they import
-# the installed package, not /src (numba keys its cache by the source files' folder). Behind a TLS-inspecting proxy, pass its CA bundle as
+# none of the dependencies' own test suites. The checks at the end run with -P (no current folder
+# on sys.path) so that they import the installed package, not /src: numba keys its cache by the
+# source files' folder. Behind a TLS-inspecting proxy, pass its CA bundle as
 # the build secret "build-ca" (deploy/image/build.sh does): pip uses it, no layer keeps it.
 RUN --mount=type=secret,id=build-ca,target=/run/secrets/build-ca \
     if [ -f /run/secrets/build-ca ]; then export PIP_CERT=/run/secrets/build-ca; fi \
     && pip install --no-cache-dir . \
     && pip uninstall --yes --quiet pip setuptools wheel \
     && find /opt/venv -depth -type d -path "*/site-packages/*" -name tests -exec rm -rf {} + \
-    && cd / \
-    && python -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn" \
-    && NUMBA_CACHE_DIR=/opt/numba-cache python -c \
+    && python -P -c "import service.cli, service.api.app, cv2, onnxruntime, scipy.spatial, uvicorn" \
+    && NUMBA_CACHE_DIR=/opt/numba-cache python -P -c \
        "from service.geometry import kernels; kernels.warm_up()"
 
 # --- runtime: the venv, the model store, an unprivileged user -------------------------
