@@ -37,6 +37,7 @@ _COLLINEAR_RATIO = 1e-6
 _SEED_SHARE = 2.0 / 3.0  # the confidence seed solves with this share of the top-weighted points
 _SEED_MIN = 6  # ... and at least this many (SQPnP is steadier, and faster, above its minimum)
 _NO_ERRORS = np.zeros(0)
+Pose = tuple[NDArray[np.float64], NDArray[np.float64]]  # (R_cam_from_obj (3, 3), t_mm (3,))
 _NO_INLIERS = np.zeros(0, dtype=bool)
 
 
@@ -106,55 +107,58 @@ def _check_spread(spread: tuple[float, float, float]) -> None:
 
 def _solve(
     prob: Reprojection, rows: NDArray[np.intp] | NDArray[np.bool_] | None, flag: int
-) -> NDArray[np.float64] | None:
-    """The pose ``(rvec, t)`` (6, 1) that OpenCV's ``flag`` solver finds for the ``rows`` of
-    ``prob`` (None: all), or None when it fails. It may be non-finite (its errors then are)."""
+) -> Pose | None:
+    """The pose ``(R, t)`` that OpenCV's ``flag`` solver finds for the ``rows`` of ``prob``
+    (None: all), or None when it fails. It may be non-finite (its errors then are)."""
     P, uv = (prob.P, prob.uv_cv) if rows is None else (prob.P[rows], prob.uv_cv[rows])
     try:
         ok, rvec, tvec = cv2.solvePnP(P, uv, prob.K_cv, None, flags=flag)
     except cv2.error:
         return None
-    return np.concatenate((rvec, tvec)) if ok else None
+    if not ok:
+        return None
+    R = np.asarray(cv2.Rodrigues(rvec)[0], dtype=np.float64)
+    return R, np.asarray(tvec, dtype=np.float64).reshape(3)
 
 
 class _Search:
     """The best hypothesis so far, by MSAC cost ``sum min(e_i^2, thr^2)``."""
 
-    __slots__ = ("prob", "thr2", "x", "cost", "e2", "inliers", "count", "polished")
+    __slots__ = ("prob", "thr2", "pose", "cost", "e2", "inliers", "count", "polished")
 
     def __init__(self, prob: Reprojection, thr2: float) -> None:
         self.prob, self.thr2 = prob, thr2
-        self.x: NDArray[np.float64] | None = None  # None: no hypothesis yet (e2, inliers unset)
+        self.pose: Pose | None = None  # None: no hypothesis yet (e2, inliers unset)
         self.cost = math.inf
         self.e2: NDArray[np.float64] = _NO_ERRORS
         self.inliers: NDArray[np.bool_] = _NO_INLIERS
         self.count = 0
-        self.polished = False  # x is the weighted LM optimum over every point
+        self.polished = False  # the pose is the weighted LM optimum over every point
 
     def offer(
         self,
-        x: NDArray[np.float64] | None,
+        pose: Pose | None,
         e2: NDArray[np.float64] | None = None,
         *,
         polished: bool = False,
     ) -> bool:
-        """Score the pose ``x`` (6, 1) on every point (``e2``: its squared errors, when known)
-        and keep it if it is the best so far; ``polished``: ``x`` is the weighted LM optimum
-        over every point (the refinement has nothing to add if all are inliers)."""
-        if x is None:
+        """Score ``pose`` on every point (``e2``: its squared errors, when known) and keep it
+        if it is the best so far; ``polished``: it is the weighted LM optimum over every point
+        (the refinement has nothing to add if all are inliers)."""
+        if pose is None:
             return False
         if e2 is None:
-            e2 = self.prob.sq_errors(x)
+            e2 = self.prob.sq_errors(*pose)
         cost = float(np.add.reduce(np.minimum(e2, self.thr2)))
         if not cost < self.cost:  # NaN (a non-finite pose) included
             return False
-        self._keep(x, cost, e2, polished)
+        self._keep(pose, cost, e2, polished)
         return True
 
     def _keep(
-        self, x: NDArray[np.float64], cost: float, e2: NDArray[np.float64], polished: bool = False
+        self, pose: Pose, cost: float, e2: NDArray[np.float64], polished: bool = False
     ) -> None:
-        self.x, self.cost, self.e2, self.polished = x, cost, e2, polished
+        self.pose, self.cost, self.e2, self.polished = pose, cost, e2, polished
         self.inliers = e2 < self.thr2
         self.count = int(np.count_nonzero(self.inliers))
 
@@ -173,9 +177,8 @@ class _Search:
         ok, R, t = posit(prob.P, prob.uv, prob.K, w, _POSIT_ITERATIONS)
         if not ok:
             return self.offer(_solve(prob, rows, cv2.SOLVEPNP_SQPNP))
-        x = np.concatenate((np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64), t.reshape(3, 1)))
-        x, e2 = refine_lm(prob, x, weights=w)
-        return self.offer(x, e2, polished=rows is None)
+        R, t, e2 = refine_lm(prob, R, t, weights=w)
+        return self.offer((R, t), e2, polished=rows is None)
 
     def local_optimisation(self, weights: NDArray[np.float64]) -> bool:
         """Offer the fit to the best hypothesis' inliers (LO-RANSAC); True if kept."""
@@ -203,16 +206,13 @@ class _Search:
             done += m
             cost, R, t = p3p_chunk_best(prob.P, prob.uv, prob.K, samples, self.thr2)
             if cost < self.cost:
-                x = np.concatenate(
-                    (np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64), t.reshape(3, 1))
-                )
-                self._keep(x, cost, prob.sq_errors(x))
+                self._keep((R, t), cost, prob.sq_errors(R, t))
                 self.local_optimisation(np.ones(n) if w is None else w)
                 needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
 
 
 def _finish(
-    x: NDArray[np.float64],
+    pose: Pose,
     e2: NDArray[np.float64],
     inliers: NDArray[np.bool_],
     count: int,
@@ -220,7 +220,7 @@ def _finish(
     n_total: int,
     min_inliers: int,
 ) -> PnPResult:
-    """The result for the pose ``x`` (6, 1), the squared errors ``e2`` (n,) of the usable points
+    """The result for ``pose``, the squared errors ``e2`` (n,) of the usable points
     at it and their ``inliers`` (n,, ``count`` of them True); ``usable_idx`` (n,) are their rows
     among the caller's ``n_total`` correspondences (None: all)."""
     if count < min_inliers:
@@ -229,13 +229,13 @@ def _finish(
     # a non-finite pose makes these errors non-finite too: one check covers the pose as well
     if not all_finite(e2_in):
         raise SolverFailed("PnP pose is non-finite or puts inlier points behind the camera")
-    R = np.asarray(cv2.Rodrigues(x[:3])[0], dtype=np.float64)
+    R, t = pose
     if usable_idx is None:
         mask = inliers
     else:
         mask = np.zeros(n_total, dtype=bool)
         mask[usable_idx[inliers]] = True
-    return PnPResult(R, x[3:, 0].copy(), mask, float(np.add.reduce(np.sqrt(e2_in))) / count, count)
+    return PnPResult(R, t, mask, float(np.add.reduce(np.sqrt(e2_in))) / count, count)
 
 
 def solve_pnp_ransac(
@@ -312,14 +312,14 @@ def solve_pnp_ransac(
             search.local_optimisation(weights)
         if search.count < accept and n > _SAMPLE:
             search.ransac(w, iterations=iterations, confidence=confidence, seed=seed)
-    if search.x is None or search.count < min_inliers:
+    if search.pose is None or search.count < min_inliers:
         raise SolverFailed(
             f"PnP-RANSAC found no pose with {min_inliers} inliers within {reprojection_px} px"
         )
-    x, e2, inliers, count = search.x, search.e2, search.inliers, search.count
+    pose, e2, inliers, count = search.pose, search.e2, search.inliers, search.count
     if refine and not (search.polished and count == n):
-        x, e2, inliers, count = _refine(search, x, w, min_inliers)
-    return _finish(x, e2, inliers, count, usable_idx, n_total, min_inliers)
+        pose, e2, inliers, count = _refine(search, pose, w, min_inliers)
+    return _finish(pose, e2, inliers, count, usable_idx, n_total, min_inliers)
 
 
 def _usable(
@@ -353,11 +353,11 @@ def _usable(
 
 
 def _refine(
-    search: _Search, x: NDArray[np.float64], w: NDArray[np.float64] | None, min_inliers: int
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_], int]:
-    """Weighted LM from the best hypothesis ``x`` (6, 1) of ``search`` on its inliers, a
+    search: _Search, pose: Pose, w: NDArray[np.float64] | None, min_inliers: int
+) -> tuple[Pose, NDArray[np.float64], NDArray[np.bool_], int]:
+    """Weighted LM from the best hypothesis ``pose`` of ``search`` on its inliers, a
     re-selection of the inliers at the refined pose, and once more if they changed; returns
-    ``(x, e2, inliers, count)``."""
+    ``(pose, e2, inliers, count)``."""
     prob, n = search.prob, search.prob.n
     inliers, count, e2 = search.inliers, search.count, search.e2
     for _ in range(2):
@@ -365,7 +365,8 @@ def _refine(
             wts = inliers.astype(np.float64)
         else:
             wts = w if count == n else w * inliers
-        x, e2 = refine_lm(prob, x, weights=wts)
+        R, t, e2 = refine_lm(prob, *pose, weights=wts)
+        pose = (R, t)
         new = e2 < search.thr2
         new_count = int(np.count_nonzero(new))
         if new_count == count and (count == n or bool((new == inliers).all())):
@@ -373,7 +374,7 @@ def _refine(
         if new_count < min_inliers:
             break  # keep the refined set
         inliers, count = new, new_count
-    return x, e2, inliers, count
+    return pose, e2, inliers, count
 
 
 def _whitening_from_cov(cov: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
@@ -461,11 +462,12 @@ def solve_pnp_uncertainty(
             f"uncertainty PnP needs 4 points with valid covariance, got {idx.size}",
             field="uv_cov_px2",
         )
-    R0 = np.asarray(init.R_cam_from_obj, dtype=np.float64)
-    rvec0 = np.asarray(cv2.Rodrigues(R0)[0], dtype=np.float64).reshape(3, 1)
-    t0 = np.asarray(init.t_cam_from_obj_mm, np.float64).reshape(3, 1)
+    # through the Rodrigues vector and back: a caller's nearly orthonormal R becomes a rotation
+    rvec0 = cv2.Rodrigues(np.asarray(init.R_cam_from_obj, dtype=np.float64))[0]
+    R0 = np.asarray(cv2.Rodrigues(rvec0)[0], dtype=np.float64)
+    t0 = np.asarray(init.t_cam_from_obj_mm, np.float64).reshape(3)
     P, uv = P_all[idx], uv_all[idx]
     _check_spread(_spread(P, uv))
     prob = Reprojection(P, uv, Km)
-    x, e2 = refine_lm(prob, np.concatenate((rvec0, t0)), whiten=W_all[idx])
-    return _finish(x, e2, np.ones(idx.size, dtype=bool), idx.size, idx, n_total, 4)
+    R, t, e2 = refine_lm(prob, R0, t0, whiten=W_all[idx])
+    return _finish((R, t), e2, np.ones(idx.size, dtype=bool), idx.size, idx, n_total, 4)

@@ -26,8 +26,8 @@ from service.geometry.pnp_minimal import p3p, posit
 
 __all__ = [
     "p3p_chunk_best",
-    "pose_sq_errors",
     "refine_lm",
+    "refine_lm_weighted",
     "rotation_matrix",
     "solve6",
     "sq_errors",
@@ -89,14 +89,6 @@ def sq_errors(
         else:
             e2[i] = np.nan
     return e2
-
-
-@kernel
-def pose_sq_errors(
-    P: NDArray[np.float64], uv: NDArray[np.float64], K: NDArray[np.float64], x: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """:func:`sq_errors` of the pose ``x = (rvec, t)`` (6,)."""
-    return sq_errors(P, uv, K, rotation_matrix(x[:3]), x[3:])
 
 
 @kernel
@@ -192,11 +184,12 @@ def refine_lm(
     P: NDArray[np.float64],
     uv: NDArray[np.float64],
     K: NDArray[np.float64],
-    x0: NDArray[np.float64],
+    R0: NDArray[np.float64],
+    t0: NDArray[np.float64],
     W: NDArray[np.float64],
     max_iterations: int,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    """Levenberg-Marquardt from the pose ``x0 = (rvec, t)`` (6,) minimising
+    """Levenberg-Marquardt from the pose ``(R0, t0)`` minimising
     ``sum_i |W_i (proj_i - uv_i)|^2``.
 
     ``W`` (n, 2, 2) weighs each point's residual (``sqrt(w_i) I`` for weighted least squares, the
@@ -206,7 +199,7 @@ def refine_lm(
     or when no damping up to 1e12 reduces the cost. Returns ``(R, t, e2)``: the pose and the
     (n,) squared reprojection errors at it (:func:`sq_errors`)."""
     n = P.shape[0]
-    R, t = rotation_matrix(x0[:3]), x0[3:].copy()
+    R, t = R0.copy(), t0.copy()
     H, g, r = np.empty((6, 6)), np.empty(6), np.empty(2 * n)
     Hn, gn, rn = np.empty((6, 6)), np.empty(6), np.empty(2 * n)
     A, b, d, w = np.empty((6, 6)), np.empty(6), np.empty(6), np.empty(3)
@@ -246,6 +239,23 @@ def refine_lm(
             if lam > _LAMBDA_MAX:
                 break
     return R, t, sq_errors(P, uv, K, R, t)
+
+
+@kernel
+def refine_lm_weighted(
+    P: NDArray[np.float64],
+    uv: NDArray[np.float64],
+    K: NDArray[np.float64],
+    R0: NDArray[np.float64],
+    t0: NDArray[np.float64],
+    w: NDArray[np.float64],
+    max_iterations: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`refine_lm` with ``W_i = sqrt(w_i) I`` (weighted least squares, ``w`` (n,) >= 0)."""
+    W = np.zeros((P.shape[0], 2, 2))
+    for i in range(P.shape[0]):
+        W[i, 0, 0] = W[i, 1, 1] = math.sqrt(w[i])
+    return refine_lm(P, uv, K, R0, t0, W, max_iterations)
 
 
 @kernel
@@ -317,12 +327,13 @@ def warm_up() -> None:
     """Compile (or load from the cache) every kernel, on a small solvable problem."""
     K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
     P = np.array([[0.0, 0.0, 0.0], [50.0, 0.0, 0.0], [0.0, 50.0, 0.0], [0.0, 0.0, 50.0]])
-    x = np.array([0.1, -0.2, 0.3, 5.0, -5.0, 500.0])
-    Y = P @ rotation_matrix(x[:3]).T + x[3:]
+    R, t = rotation_matrix(np.array([0.1, -0.2, 0.3])), np.array([5.0, -5.0, 500.0])
+    Y = P @ R.T + t
     uv = (Y @ K.T)[:, :2] / Y[:, 2:]
     W = np.zeros((4, 2, 2))
     W[:, 0, 0] = W[:, 1, 1] = 1.0
-    refine_lm(P, uv, K, x, W, 5)
-    pose_sq_errors(P, uv, K, x)
+    refine_lm(P, uv, K, R, t, W, 5)
+    refine_lm_weighted(P, uv, K, R, t, np.ones(4), 5)
+    sq_errors(P, uv, K, R, t)
     posit(P, uv, K, np.ones(4), 5)
     p3p_chunk_best(P, uv, K, np.array([[0, 1, 2]], dtype=np.int64), 64.0)

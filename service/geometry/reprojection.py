@@ -1,8 +1,8 @@
 """The reprojection problem of a PnP solve, its errors at a pose, and the Levenberg-Marquardt
 refinement that minimises them (on the compiled kernels of :mod:`~service.geometry.pnp_kernels`).
 
-The PnP solvers (:mod:`~service.geometry.pnp`) keep a pose as one ``(6, 1)`` float64 column
-``x = (rvec, t_cam_from_obj_mm)``: a Rodrigues vector and a translation in mm, OpenCV's order.
+The PnP solvers (:mod:`~service.geometry.pnp`) keep a pose as ``(R, t)``: the (3, 3) rotation
+and the (3,) translation (mm) of ``x_cam = R @ x_obj + t``.
 
 OpenCV's solvers (SQPnP) ignore the skew ``K[0, 1]``. A skewed camera is handled exactly:
 ``u = fx x' + s y' + cx`` is ``u' + (s / fy) (v - cy)`` with ``u'`` the projection through the
@@ -13,15 +13,12 @@ refinement use the true ``K`` and pixels.
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from service.geometry import pnp_kernels
 
 __all__ = ["Reprojection", "refine_lm"]
-
-_EYE2 = np.eye(2)
 
 
 class Reprojection:
@@ -55,25 +52,27 @@ class Reprojection:
             self.K_cv = self.K.copy()
             self.K_cv[0, 1] = 0.0
 
-    def sq_errors(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        """(n,) squared reprojection errors, px^2, at the pose ``x`` (6, 1); ``inf`` for points
-        at or behind the camera."""
-        return pnp_kernels.pose_sq_errors(self.P, self.uv, self.K, x.reshape(6))
+    def sq_errors(self, R: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(n,) squared reprojection errors, px^2, at the pose ``(R, t)`` ((3, 3), (3,) mm);
+        ``inf`` for points at or behind the camera."""
+        return pnp_kernels.sq_errors(self.P, self.uv, self.K, R, t)
 
 
 def refine_lm(
     prob: Reprojection,
-    x: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
     *,
     weights: NDArray[np.float64] | None = None,
     whiten: NDArray[np.float64] | None = None,
     max_iterations: int = 20,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Levenberg-Marquardt on the pose ``x`` minimising ``sum_i |W_i (proj_i - uv_i)|^2``.
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Levenberg-Marquardt on the pose ``(R, t)`` minimising ``sum_i |W_i (proj_i - uv_i)|^2``.
 
     Args:
         prob: the correspondences and camera.
-        x: (6, 1) float64 start pose ``(rvec, t_mm)``.
+        R: (3, 3) float64 start rotation, object -> camera.
+        t: (3,) float64 start translation, mm.
         weights: optional (n,) weights >= 0: ``W_i = sqrt(weights[i]) I`` (weighted least
             squares; 0 leaves a point out).
         whiten: optional (n, 2, 2) ``W_i`` (e.g. the transposed Cholesky factor of an inverse
@@ -81,15 +80,13 @@ def refine_lm(
         max_iterations: most LM steps.
 
     Returns:
-        ``(x, e2)``: the refined (6, 1) pose and the (n,) squared reprojection errors at it,
-        px^2 (``inf`` at or behind the camera).
+        ``(R, t, e2)``: the refined pose and the (n,) squared reprojection errors at it, px^2
+        (``inf`` at or behind the camera).
     """
     if whiten is not None:
-        W = np.ascontiguousarray(whiten, dtype=np.float64)
-    elif weights is not None:
-        W = np.multiply.outer(np.sqrt(weights), _EYE2)
-    else:
-        W = np.broadcast_to(_EYE2, (prob.n, 2, 2)).copy()
-    R, t, e2 = pnp_kernels.refine_lm(prob.P, prob.uv, prob.K, x.reshape(6), W, max_iterations)
-    rvec = np.asarray(cv2.Rodrigues(R)[0], dtype=np.float64)
-    return np.concatenate((rvec, t.reshape(3, 1))), e2
+        return pnp_kernels.refine_lm(
+            prob.P, prob.uv, prob.K, R, t, np.ascontiguousarray(whiten, dtype=np.float64),
+            max_iterations,
+        )  # fmt: skip
+    w = np.ones(prob.n) if weights is None else weights
+    return pnp_kernels.refine_lm_weighted(prob.P, prob.uv, prob.K, R, t, w, max_iterations)

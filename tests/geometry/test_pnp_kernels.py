@@ -65,9 +65,9 @@ def test_weighted_lm_reaches_the_weighted_optimum(K: np.ndarray) -> None:
     R, t = random_pose(4)
     uv = project(P, R, t, K) + rng.normal(0, 1.0, (9, 2))
     w = rng.uniform(0.2, 1.0, 9)
-    x0 = np.concatenate((cv2.Rodrigues(R)[0] + 0.02, (t + [3.0, -2.0, 15.0]).reshape(3, 1)))
-    x, e2 = refine_lm(Reprojection(P, uv, K), x0, weights=w)
-    Rx, tx = cv2.Rodrigues(x[:3])[0], x[3:, 0]
+    R0 = cv2.Rodrigues(cv2.Rodrigues(R)[0] + 0.02)[0]
+    Rx, tx, e2 = refine_lm(Reprojection(P, uv, K), R0, t + [3.0, -2.0, 15.0], weights=w)
+    np.testing.assert_allclose(Rx @ Rx.T, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(e2, ((project(P, Rx, tx, K) - uv) ** 2).sum(axis=1), rtol=1e-9)
 
     def cost(R_: np.ndarray, t_: np.ndarray) -> float:
@@ -85,15 +85,15 @@ def test_whitened_lm_with_identity_is_the_unweighted_fit() -> None:
     P = rng.uniform(-60, 60, (9, 3))
     R, t = random_pose(5)
     uv = project(P, R, t, K_LMO) + rng.normal(0, 0.5, (9, 2))
-    x0 = np.concatenate((cv2.Rodrigues(R)[0], t.reshape(3, 1)))
     prob = Reprojection(P, uv, K_LMO)
-    xa, _ = refine_lm(prob, x0)
-    xb, _ = refine_lm(prob, x0, whiten=np.broadcast_to(np.eye(2), (9, 2, 2)))
-    np.testing.assert_allclose(xa, xb, atol=1e-12)
+    Ra, ta, _ = refine_lm(prob, R, t)
+    Rb, tb, _ = refine_lm(prob, R, t, whiten=np.broadcast_to(np.eye(2), (9, 2, 2)))
+    np.testing.assert_allclose(Ra, Rb, atol=1e-12)
+    np.testing.assert_allclose(ta, tb, atol=1e-12)
     ok, rv, tv = cv2.solvePnP(P, uv, K_LMO, None, cv2.Rodrigues(R)[0], t.copy(), True)
     rv, tv = cv2.solvePnPRefineLM(P, uv, K_LMO, None, rv, tv)
-    np.testing.assert_allclose(xa[3:, 0], tv[:, 0], atol=1e-3)
-    np.testing.assert_allclose(xa[:3, 0], rv[:, 0], atol=1e-6)
+    np.testing.assert_allclose(ta, tv[:, 0], atol=1e-3)
+    np.testing.assert_allclose(Ra, cv2.Rodrigues(rv)[0], atol=1e-6)
 
 
 def test_warm_up_runs() -> None:
