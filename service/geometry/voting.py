@@ -15,13 +15,13 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError
 from service.geometry._guards import as_mask
+from service.geometry._jit import kernel
 
-__all__ = ["VotingResult", "vote_keypoints"]
+__all__ = ["VotingResult", "vote_keypoints", "warm_up"]
 
 # Hypotheses farther than this many map sizes from the map centre come from near-parallel pixel
 # pairs: they are dropped (a box keypoint is never that far out of its crop).
 _MAX_DISTANCE_FACTOR = 4.0
-_BLOCK = 32  # candidates scored per block
 _PARALLEL_EPS = 1e-3  # |sin| of the angle between the two lines below this: no intersection
 
 
@@ -60,9 +60,8 @@ def vote_keypoints(
     For each keypoint, ``hypotheses`` random pixel pairs give candidate points (the intersection
     of the two pixels' lines); a pixel votes for a candidate when the cosine between its vector and
     the direction from it to the candidate exceeds ``cosine_threshold``. Votes are counted for all
-    keypoints, candidates and pixels at once (two batched matrix products per keypoint, no loop
-    over pixels): with ``d = h - p`` the test ``v.d > c |d|`` is ``min(v.d, (v.d)^2 - c^2 |d|^2)
-    > 0``, and both terms are bilinear in per-pixel and per-candidate monomials.
+    keypoints, candidates and pixels in one compiled pass (:func:`_count_votes`): with
+    ``d = h - p`` the test ``v.d > c |d|`` is ``v.d > 0 and (v.d)^2 > c^2 |d|^2``.
 
     Args:
         mask: (H, W) bool object mask of the map (a numeric mask, 0/1 or probabilities, is
@@ -139,39 +138,9 @@ def vote_keypoints(
     if not ok.any(axis=1).all():
         raise DegenerateInput("no two pixel lines intersect for some keypoint", field="vectors")
 
-    # --- votes: candidates (K, Hh, 6) x pixel monomials (K, 6, P), contiguous for BLAS ---------
+    # --- votes: every (keypoint, candidate, pixel) in one compiled pass ----------------------
     c2 = np.float32(cosine_threshold**2)
-    c = -(vx * px + vy * py)  # v.(h - p) = vx hx + vy hy + c
-    r2 = px * px + py * py
-    pix_q = np.empty((n_kp, 6, n_px), dtype=np.float32)
-    pix_q[:, 0] = vx * vx - c2
-    pix_q[:, 1] = vy * vy - c2
-    pix_q[:, 2] = 2 * vx * vy
-    pix_q[:, 3] = 2 * (vx * c + c2 * px)
-    pix_q[:, 4] = 2 * (vy * c + c2 * py)
-    pix_q[:, 5] = c * c - c2 * r2
-    pix_d = np.empty((n_kp, 3, n_px), dtype=np.float32)
-    pix_d[:, 0], pix_d[:, 1], pix_d[:, 2] = vx, vy, c
-    hyp_q = np.empty((n_kp, hypotheses, 6), dtype=np.float32)
-    hyp_q[..., 0], hyp_q[..., 1], hyp_q[..., 2] = hx * hx, hy * hy, hx * hy
-    hyp_q[..., 3], hyp_q[..., 4], hyp_q[..., 5] = hx, hy, 1.0
-    hyp_d = np.ascontiguousarray(hyp_q[..., 3:])
-    counts = np.empty((n_kp, hypotheses), dtype=np.int64)
-    # Blocks of candidates and preallocated buffers keep the working set in cache and avoid
-    # fresh page-faulting temporaries per keypoint (which cost more than the arithmetic).
-    blk = min(hypotheses, _BLOCK)
-    buf_d = np.empty((blk, n_px), dtype=np.float32)
-    buf_q = np.empty((blk, n_px), dtype=np.float32)
-    buf_in = np.empty((blk, n_px), dtype=np.bool_)
-    for k in range(n_kp):
-        for h0 in range(0, hypotheses, blk):
-            h1 = min(h0 + blk, hypotheses)
-            bd, bq, bi = buf_d[: h1 - h0], buf_q[: h1 - h0], buf_in[: h1 - h0]
-            np.matmul(hyp_d[k, h0:h1], pix_d[k], out=bd)
-            np.matmul(hyp_q[k, h0:h1], pix_q[k], out=bq)
-            np.minimum(bd, bq, out=bd)
-            np.greater(bd, 0.0, out=bi)
-            counts[k, h0:h1] = np.add.reduce(bi.view(np.uint8), axis=1, dtype=np.int32)
+    counts = _count_votes(px, py, np.ascontiguousarray(vx), np.ascontiguousarray(vy), hx, hy, c2)
     counts[~ok] = 0
 
     best = np.argmax(counts, axis=1)
@@ -181,10 +150,10 @@ def vote_keypoints(
         hy[np.arange(n_kp), best].astype(np.float64),
     )
     # inliers of the best candidate (K, P), then the least-squares intersection of their lines
-    dot = vx * bx[:, None].astype(np.float32) + vy * by[:, None].astype(np.float32) + c
-    best_q = np.stack([bx * bx, by * by, bx * by, bx, by, np.ones_like(bx)], axis=1)
-    q = np.einsum("ki,kip->kp", best_q.astype(np.float32), pix_q)
-    inl_best = (np.minimum(dot, q) > 0) & good
+    dxb = bx[:, None].astype(np.float32) - px
+    dyb = by[:, None].astype(np.float32) - py
+    dot = vx * dxb + vy * dyb
+    inl_best = (dot > 0) & (dot * dot > c2 * (dxb * dxb + dyb * dyb)) & good
     means = _line_intersections(px, py, v, inl_best, np.stack([bx, by], axis=1))
 
     wts = counts.astype(np.float64)
@@ -221,3 +190,40 @@ def _line_intersections(
     if well.any():
         out[well] = np.linalg.solve(A[well], rhs[well][..., None])[..., 0]
     return out
+
+
+@kernel
+def _count_votes(
+    px: NDArray[np.float32],
+    py: NDArray[np.float32],
+    vx: NDArray[np.float32],
+    vy: NDArray[np.float32],
+    hx: NDArray[np.float32],
+    hy: NDArray[np.float32],
+    c2: np.float32,
+) -> NDArray[np.int64]:
+    """(K, Hh) number of pixels ``(px, py)`` (P,) whose unit vectors ``(vx, vy)`` (K, P) point
+    at each candidate ``(hx, hy)`` (K, Hh) within the cosine ``sqrt(c2)``; float32 throughout,
+    as the inputs."""
+    n_kp, n_h = hx.shape
+    counts = np.zeros((n_kp, n_h), dtype=np.int64)
+    for k in range(n_kp):
+        for h in range(n_h):
+            ax, ay = hx[k, h], hy[k, h]
+            n = 0
+            for p in range(px.shape[0]):
+                dx = ax - px[p]
+                dy = ay - py[p]
+                d = vx[k, p] * dx + vy[k, p] * dy
+                if d > 0 and d * d > c2 * (dx * dx + dy * dy):
+                    n += 1
+            counts[k, h] = n
+    return counts
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the vote counting."""
+    rng = np.random.default_rng(0)
+    mask = np.ones((8, 8), dtype=bool)
+    vectors = rng.normal(size=(2, 8, 8)).astype(np.float32)
+    vote_keypoints(mask, vectors, hypotheses=4)
