@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import all_finite, as_intrinsics, as_points, as_weights
-from service.geometry.pnp_kernels import p3p_chunk_best
+from service.geometry.pnp_kernels import p3p_chunk_best, spread
 from service.geometry.pnp_minimal import posit
 from service.geometry.ransac import adaptive_iterations
 from service.geometry.reprojection import Reprojection, refine_lm
@@ -83,16 +83,9 @@ def _usable_indices(
 
 
 def _spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> tuple[float, float, float]:
-    """How the points spread: the trace and the second invariant of the object points' scatter
-    matrix, and the image points' summed squared deviation from their mean (px^2). One scatter
-    matrix of ``[P | uv]`` gives all three; a non-finite point makes them non-finite."""
-    Q = np.concatenate((P, uv), axis=1)
-    c = Q - np.add.reduce(Q, axis=0) * (1.0 / Q.shape[0])
-    S = (c.T @ c).tolist()
-    (a, b, d), (e, f), g = S[0][:3], S[1][1:3], S[2][2]
-    # second invariant = sum of the products of the eigenvalue pairs: (near) zero relative to
-    # trace^2 iff at most one direction has spread, i.e. the points are collinear
-    return a + e + g, a * e + a * g + e * g - b * b - d * d - f * f, S[3][3] + S[4][4]
+    """How the points spread (:func:`~service.geometry.pnp_kernels.spread`); a non-finite point
+    makes the figures non-finite."""
+    return spread(np.ascontiguousarray(P), np.ascontiguousarray(uv))
 
 
 def _check_spread(spread: tuple[float, float, float]) -> None:

@@ -30,6 +30,7 @@ __all__ = [
     "refine_lm_weighted",
     "rotation_matrix",
     "solve6",
+    "spread",
     "sq_errors",
     "warm_up",
 ]
@@ -89,6 +90,35 @@ def sq_errors(
         else:
             e2[i] = np.nan
     return e2
+
+
+@kernel
+def spread(P: NDArray[np.float64], uv: NDArray[np.float64]) -> tuple[float, float, float]:
+    """How the points spread: the trace and the second invariant of the object points' (n, 3)
+    scatter matrix, and the image points' (n, 2) summed squared deviation from their mean
+    (px^2). The second invariant (the sum of the products of the eigenvalue pairs) is (near) zero
+    relative to trace^2 iff at most one direction has spread: the points are collinear."""
+    n = P.shape[0]
+    m = np.zeros(5)
+    for i in range(n):
+        m[0] += P[i, 0]
+        m[1] += P[i, 1]
+        m[2] += P[i, 2]
+        m[3] += uv[i, 0]
+        m[4] += uv[i, 1]
+    m /= n
+    a = b = d = e = f = g = h = 0.0
+    for i in range(n):
+        x, y, z = P[i, 0] - m[0], P[i, 1] - m[1], P[i, 2] - m[2]
+        u, v = uv[i, 0] - m[3], uv[i, 1] - m[4]
+        a += x * x
+        b += x * y
+        d += x * z
+        e += y * y
+        f += y * z
+        g += z * z
+        h += u * u + v * v
+    return a + e + g, a * e + a * g + e * g - b * b - d * d - f * f, h
 
 
 @kernel
@@ -336,4 +366,5 @@ def warm_up() -> None:
     refine_lm_weighted(P, uv, K, R, t, np.ones(4), 5)
     sq_errors(P, uv, K, R, t)
     posit(P, uv, K, np.ones(4), 5)
+    spread(P, uv)
     p3p_chunk_best(P, uv, K, np.array([[0, 1, 2]], dtype=np.int64), 64.0)
