@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -91,9 +92,9 @@ def _finite(pose: Pose) -> bool:
     """Every number of the pose is finite (extreme inputs can make a solver emit NaN)."""
     numbers = (pose.R_cam_from_obj, pose.t_cam_from_obj_m, pose.quaternion_xyzw, pose.cuboid_px)
     scalars = (pose.confidence, pose.solver.reprojection_error_px, *(pose.size_m or ()))
-    return all(bool(np.all(np.isfinite(a))) for a in numbers) and all(
-        v is None or np.isfinite(v) for v in scalars
-    )
+    # one check over every number at once: a per-array np.all costs more than the arrays
+    flat = np.concatenate([np.ravel(a) for a in numbers])
+    return bool(np.isfinite(flat).all()) and all(v is None or math.isfinite(v) for v in scalars)
 
 
 @dataclass
