@@ -138,6 +138,11 @@ DATA=$V3 round nocs r5 60 1.5e-4 train_pbr
 # then nocs r6 beside a dense round 3 (38 min, lr 3e-4) that was not shipped (lmo-dense +2.0 /
 # -1.2 points on test_shift / test_dense)
 DATA=$V3 round nocs r6 38 1e-4 train_pbr
+# session 9: pvnet and dense side by side (one core each); the dense round 3 of session 8
+# (38 min, lr 3e-4) was not shipped, this one starts from dense r2 again
+DATA=$V3 round pvnet r3 100 4e-4 train_pbr &
+DATA=$V3 round dense r3 100 1.5e-4 train_pbr &
+wait
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

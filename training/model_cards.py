@@ -147,7 +147,8 @@ ROUNDS = {
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 100 --anneal-minutes 99 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`); round 2 on `--data training/data/lmo_v3 --split "
-        "train_pbr` with `--lr 5e-4 --max-minutes 30 --anneal-minutes 29`"
+        "train_pbr` with `--lr 5e-4 --max-minutes 30 --anneal-minutes 29`; round 3 the same "
+        "with `--lr 4e-4 --max-minutes 100 --anneal-minutes 99` (beside dense r3)"
     ),
     "lmo-nocs": (
         "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "
@@ -166,7 +167,9 @@ ROUNDS = {
         "--split train_dense --split train_photo --batch 32 --lr 1e-3 --epochs 1000 "
         "--max-minutes 110 --anneal-minutes 109 --threads 1 --resume` (starts from "
         "`training/weights/lmo-nocs.fp16.pt`); round 2 on `--data training/data/lmo_v3 --split "
-        "train_pbr` with `--lr 5e-4 --max-minutes 32 --anneal-minutes 31 --threads 2`"
+        "train_pbr` with `--lr 5e-4 --max-minutes 32 --anneal-minutes 31 --threads 2`; round 3 "
+        "(after a round 3 at `--lr 3e-4` for 38 min that was not shipped) the same with "
+        "`--lr 1.5e-4 --max-minutes 100 --anneal-minutes 99 --threads 1` (beside pvnet r3)"
     ),
 }
 
