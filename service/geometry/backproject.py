@@ -225,7 +225,11 @@ def sample_points(pts: ArrayLike, n: int, *, seed: int = 0) -> NDArray[np.floati
 
 
 def warm_up() -> None:
-    """Compile (or load from numba's cache) the back-projection of each depth dtype."""
+    """Compile (or load from numba's cache) the back-projection of each depth dtype, writable
+    and read-only (a request's decoded depth is read-only: numba compiles each apart)."""
     K = np.array([[500.0, 0.0, 4.0], [0.0, 500.0, 4.0], [0.0, 0.0, 1.0]])
     for dtype in (np.uint16, np.float32, np.float64):
-        backproject_depth_with_pixels(np.ones((8, 8), dtype=dtype), K, 1.0)
+        depth = np.ones((8, 8), dtype=dtype)
+        backproject_depth_with_pixels(depth, K, 1.0)
+        depth.setflags(write=False)
+        backproject_depth_with_pixels(depth, K, 1.0)

@@ -2,9 +2,10 @@
 
 A pose maps object to camera coordinates, ``x_cam = R_cam_from_obj @ x_obj + t_cam_from_obj_mm``;
 object points are in millimetres, image points in pixels (``u`` = column, ``v`` = row), ``K`` is a
-distortion-free pinhole matrix. OpenCV does the minimal and all-points solves (AP3P, SQPnP); the
-refinement is our own Levenberg-Marquardt (:mod:`~service.geometry.reprojection`), because
-``cv2.solvePnPRefineLM`` takes neither weights nor covariances.
+distortion-free pinhole matrix. The solves are compiled (:mod:`~service.geometry.pnp_minimal`:
+P3P for RANSAC's minimal samples, POSIT for seeds; :mod:`~service.geometry.pnp_kernels`: the
+scoring and a weighted Levenberg-Marquardt, since ``cv2.solvePnPRefineLM`` takes neither weights
+nor covariances); OpenCV's SQPnP remains for coplanar points, which POSIT cannot take.
 """
 
 from __future__ import annotations
@@ -245,16 +246,18 @@ def solve_pnp_ransac(
     refine: bool = True,
     seed_accept_ratio: float = 0.7,
 ) -> PnPResult:
-    """Robust PnP: seeded RANSAC over minimal AP3P solves, then weighted LM on the inliers.
+    """Robust PnP: seeded RANSAC over minimal P3P solves, then weighted LM on the inliers.
 
-    Seeds first: an all-points SQPnP solve, and, when the weights differ, an SQPnP solve on the
-    top-weighted two thirds (at least 6) of the points (keypoint confidences put the model's
-    mistakes last). When every usable point is an inlier of the better seed, or at least
-    ``seed_accept_ratio`` of them are (after one SQPnP re-solve on its inliers), RANSAC is
-    skipped: the common case for a model's keypoints. Otherwise hypotheses come from 4-point
-    samples drawn (weighted by ``weights``, without replacement) with
-    ``np.random.default_rng(seed)``, scored by MSAC, each new best one re-solved on its inliers,
-    and the iteration count adapts to the best inlier ratio at ``confidence``.
+    Seeds first: a fit to every point (POSIT, then LM weighted by ``weights``; SQPnP where the
+    points are coplanar) and, when the weights differ, the same fit to the top-weighted two
+    thirds (at least 6) of the points (keypoint confidences put the model's mistakes last). When
+    every usable point is an inlier of the better seed, or at least ``seed_accept_ratio`` of them
+    are (after one re-fit on its inliers), RANSAC is skipped: the common case for a model's
+    keypoints. Otherwise hypotheses come from 3-point samples drawn (weighted by ``weights``,
+    without replacement) with ``np.random.default_rng(seed)``, every P3P pose of a sample scored
+    by MSAC, each new best one re-fitted on its inliers, and the iteration count adapts to the
+    best inlier ratio at ``confidence``. The seeds being LM fits, ``refine=False`` still returns
+    a refined pose when a seed wins.
 
     Args:
         pts_obj_mm: (N, 3) object-frame points, mm.
@@ -267,7 +270,7 @@ def solve_pnp_ransac(
         seed: seed of the sampling generator (the result is deterministic for a seed).
         min_inliers: fewest inliers accepted (at least 4).
         confidence: RANSAC stopping confidence for the adaptive iteration count.
-        refine: run the weighted LM refinement (on by default).
+        refine: run the weighted LM refinement of the winner on its inliers (on by default).
         seed_accept_ratio: share of the usable points that must be inliers of a seed for RANSAC
             to be skipped; above 1, RANSAC runs unless every point is an inlier.
 

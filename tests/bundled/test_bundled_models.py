@@ -26,13 +26,12 @@ EXAMPLES = ROOT / "examples"
 FOUND_AT = 0.1
 # the least fraction of the 20 ground-truth instances (visib_fract >= 0.3) of the example frames
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
-# diameter (no pose: infinite). As shipped (detector round 8 at score threshold 0.2) they
-# get 4/20, median 0.50 d (lmo-rgb: kp2d round 7), 1/20, 1.96 d (lmo-pvnet, round 2: 2/20 at
-# 1.27 d behind detector round 7, while on the 150-frame splits it held 9.0% and rose 7.5 ->
-# 8.2%), 16/20, 0.008 d (lmo-rgbd: lmo-nocs round 6 + ICP; 17/20 with round 5), 9/20, 0.13 d
-# (lmo-kp3d), 13/20, 0.021 d (lmo-dense round 2 + ICP; round 1 had 14/20 behind detector
-# round 7) and 1/20, 0.40 d (lmo-rgb-nocs: lmo-nocs round 6 by PnP, no depth; 2/20, 0.46 d
-# with round 5);
+# diameter (no pose: infinite). As shipped (detector round 8 at score threshold 0.2, the
+# compiled PnP with its POSIT seed) they get 4/20, median 0.50 d (lmo-rgb: kp2d round 7),
+# 2/20, 1.09 d (lmo-pvnet round 3; round 2 had 1/20, 1.96 d), 16/20, 0.008 d (lmo-rgbd:
+# lmo-nocs round 6 + ICP; 17/20 with round 5), 9/20, 0.13 d (lmo-kp3d), 14/20, 0.020 d
+# (lmo-dense round 3 + ICP; round 2 had 13/20, 0.021 d) and 1/20, 0.46 d (lmo-rgb-nocs:
+# lmo-nocs round 6 by PnP, no depth; 0.40 d with the SQPnP seed of session 8);
 # the bars leave one instance of slack (none where that would leave no bar) and ~25% on the
 # median for other CPUs' floating point.
 # Four frames are a small sample: the 150-frame test splits in the model cards are the figures.
@@ -42,15 +41,15 @@ MIN_FOUND = {
     "lmo-pvnet": 0.05,
     "lmo-rgbd": 0.75,
     "lmo-kp3d": 0.40,
-    "lmo-dense": 0.60,
+    "lmo-dense": 0.65,
 }
 MAX_MEDIAN = {
     "lmo-rgb": 0.63,
-    "lmo-rgb-nocs": 0.50,
-    "lmo-pvnet": 2.45,
+    "lmo-rgb-nocs": 0.57,
+    "lmo-pvnet": 1.36,
     "lmo-rgbd": 0.01,
     "lmo-kp3d": 0.16,
-    "lmo-dense": 0.026,
+    "lmo-dense": 0.025,
 }
 
 
