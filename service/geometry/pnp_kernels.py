@@ -1,5 +1,6 @@
 """Compiled inner loops of the PnP solvers (numba): reprojection errors, weighted
-Levenberg-Marquardt, and the P3P hypotheses of a RANSAC chunk with their MSAC scores.
+Levenberg-Marquardt, the P3P hypotheses of a RANSAC chunk with their MSAC scores and the input
+spread check; the 6 x 6 solve and the Rodrigues rotation are shared with the depth ICP.
 
 A PnP problem of 9 keypoints is a few hundred floating-point operations; in numpy every one of
 the few dozen array calls that carry them costs a microsecond or more of call overhead, which is
