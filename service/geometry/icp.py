@@ -27,7 +27,6 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
@@ -148,7 +147,9 @@ def refine_icp(
     # the updates are small a cache answers most of them (exactly, see _NearestCache).
     stride = max(1, Pm.shape[0] // _COARSE_POINTS) if Pm.shape[0] > 2 * _COARSE_POINTS else 1
     switch_mm = max(_COARSE_SWITCH_MM, 3.0 * tolerance_mm)
-    P_cur, N_cur = Pm[::stride], Nm[::stride]
+    # the compiled step takes C-contiguous arrays (numba compiles one version per layout)
+    Nm, R, t = np.ascontiguousarray(Nm), np.ascontiguousarray(R), np.ascontiguousarray(t)
+    P_cur, N_cur = Pm[::stride], np.ascontiguousarray(Nm[::stride])
     centroid = Pm.mean(axis=0)
     radius = math.sqrt(float(((Pm - centroid) ** 2).sum(axis=1).max()))
     cache: _NearestCache | None = None  # on every model point, once the updates are small
@@ -260,7 +261,7 @@ def refine_icp_depth(
     centroid = Pm.mean(axis=0)
     radius = math.sqrt(float(((Pm - centroid) ** 2).sum(axis=1).max()))
     R, t, it, converged, short = _depth_icp_loop(
-        surface.grid(),
+        surface.grid,
         np.ascontiguousarray(Pm),
         np.ascontiguousarray(Nm),
         np.ascontiguousarray(R),
@@ -309,31 +310,14 @@ class _DepthSurface:
             plane = np.full((h + 2 * pad, wp), _FAR_MM)
             plane[pad : pad + h, pad : pad + w] = np.where(valid, coord, _FAR_MM)
             planes.append(plane.reshape(-1))
-        self._x, self._y, self._z = planes
-        self._h, self._w, self._wp, self._pad = h, w, wp, pad
-        self._nowhere = radius_px * wp + radius_px  # the band's pixel (r, r)
-        self._fx, self._skew, self._cx, self._fy, self._cy = fx, skew, cx, fy, cy
+        nowhere = radius_px * wp + radius_px  # the band's pixel (r, r)
         dv, du = np.mgrid[-radius_px : radius_px + 1, -radius_px : radius_px + 1]
-        self._offsets = (dv * wp + du).reshape(1, -1)
-
-    def grid(self) -> tuple[Any, ...]:
-        """The grid and camera as :func:`_depth_partners` takes them."""
-        return (
-            self._x,
-            self._y,
-            self._z,
-            self._h,
-            self._w,
-            self._wp,
-            self._pad,
-            self._nowhere,
-            self._offsets.reshape(-1),
-            float(self._fx),
-            float(self._skew),
-            float(self._cx),
-            float(self._fy),
-            float(self._cy),
-        )
+        offsets = (dv * wp + du).reshape(-1)  # the searched window, as flat index steps
+        # the grid and camera as the compiled kernels (_depth_partners) take them
+        self.grid: tuple[Any, ...] = (
+            *planes, h, w, wp, pad, nowhere, offsets,
+            float(fx), float(skew), float(cx), float(fy), float(cy),
+        )  # fmt: skip
 
     def partners(self, X: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(dist, partners)`` for camera-frame points ``X`` (m, 3), mm: each point's nearest
@@ -341,7 +325,7 @@ class _DepthSurface:
         a point with none (outside the image, no depth around) gets a partner ~1e9 mm away."""
         dist = np.empty(X.shape[0])
         q = np.empty((X.shape[0], 3))
-        _depth_partners(np.ascontiguousarray(X, dtype=np.float64), self.grid(), dist, q)
+        _depth_partners(np.ascontiguousarray(X, dtype=np.float64), self.grid, dist, q)
         return dist, q
 
 
@@ -399,9 +383,6 @@ def _depth_icp_loop(
     X = np.empty((m, 3))
     dist = np.empty(m)
     q = np.empty((m, 3))
-    A = np.empty((6, 6))
-    b = np.empty(6)
-    step = np.empty(6)
     it = 0
     while it < iterations:
         it += 1
@@ -412,41 +393,7 @@ def _depth_icp_loop(
         close = np.flatnonzero(dist <= max_distance_mm)
         if close.size < 3:
             return R, t, it, False, close.size
-        keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
-        if keep_n < close.size:  # the keep_n nearest
-            close = close[np.argsort(dist[close], kind="mergesort")[:keep_n]]
-        c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
-        # Gauss-Newton on sum ((x + omega x (x - c) + delta - q) . n)^2, n = R n_obj
-        M = np.zeros((7, 7))
-        row = np.empty(7)
-        for p in close:
-            n0 = R[0, 0] * Nm[p, 0] + R[0, 1] * Nm[p, 1] + R[0, 2] * Nm[p, 2]
-            n1 = R[1, 0] * Nm[p, 0] + R[1, 1] * Nm[p, 1] + R[1, 2] * Nm[p, 2]
-            n2 = R[2, 0] * Nm[p, 0] + R[2, 1] * Nm[p, 1] + R[2, 2] * Nm[p, 2]
-            r0, r1, r2 = X[p, 0] - c[0], X[p, 1] - c[1], X[p, 2] - c[2]
-            row[0], row[1], row[2] = r1 * n2 - r2 * n1, r2 * n0 - r0 * n2, r0 * n1 - r1 * n0
-            row[3], row[4], row[5] = n0, n1, n2
-            row[6] = (X[p, 0] - q[p, 0]) * n0 + (X[p, 1] - q[p, 1]) * n1 + (X[p, 2] - q[p, 2]) * n2
-            for a in range(7):
-                for k in range(a, 7):
-                    M[a, k] += row[a] * row[k]
-        trace = 0.0
-        for a in range(6):
-            trace += M[a, a]
-        for a in range(6):
-            for k in range(6):
-                A[a, k] = M[min(a, k), max(a, k)]
-            A[a, a] += _DAMPING * trace + 1e-300
-            b[a] = -M[a, 6]
-        if not solve6(A, b, step):
-            step[:] = 0.0
-        dR = rotation_matrix(step[:3])
-        R = dR @ R
-        t = dR @ (t - c) + c + step[3:]
-        # the pivot's move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 =
-        # sqrt(3 - tr dR)
-        rot_gap = math.sqrt(max(0.0, 3.0 - (dR[0, 0] + dR[1, 1] + dR[2, 2])))
-        move = math.sqrt(step[3] ** 2 + step[4] ** 2 + step[5] ** 2) + rot_gap * radius
+        R, t, move = _trimmed_step(R, t, X, q, Nm, dist, close, trim_fraction, centroid, radius)
         if move < tolerance_mm:
             return R, t, it, True, -1
     return R, t, it, False, -1
@@ -534,6 +481,7 @@ def _check_params(max_distance_mm: float, iterations: int, trim_fraction: float)
         )
 
 
+@kernel
 def _trimmed_step(
     R: NDArray[np.float64],
     t: NDArray[np.float64],
@@ -549,44 +497,55 @@ def _trimmed_step(
     """One ICP update of the pose ``(R, t)`` from the model points at it ``X`` (m, 3), their
     ``partners`` and distances ``dist`` (m,), over the rows ``close`` (at least 3) less their
     farthest ``trim_fraction``; returns the new pose and a bound on the largest displacement of
-    a model point (within ``radius`` of ``centroid``, object frame) that the update caused."""
+    a model point (within ``radius`` of ``centroid``, object frame) that the update caused.
+
+    The step ``(omega, delta)`` (a rotation vector about the model's centroid at the current
+    pose, and a translation, mm) is the Gauss-Newton step on the point-to-plane distances
+    ``sum ((x + omega x (x - c) + delta - q) . n)^2`` with ``n = R n_obj``, damped by
+    ``_DAMPING trace(J^T J)``; both ICP variants take it (compiled, :mod:`._jit`)."""
     keep_n = max(3, int(math.ceil(close.size * (1.0 - trim_fraction))))
-    if keep_n < close.size:
-        close = close[np.argpartition(dist[close], keep_n - 1)[:keep_n]]
+    if keep_n < close.size:  # the keep_n nearest
+        close = close[np.argsort(dist[close], kind="mergesort")[:keep_n]]
     c = R @ centroid + t  # the model's centroid at the current pose: the rotation's pivot
-    omega, delta = _plane_step(X[close], partners[close], normals_obj[close] @ R.T, c)
-    dR = np.asarray(cv2.Rodrigues(omega)[0], dtype=np.float64)
+    M = np.zeros((7, 7))  # [J | r]^T [J | r]
+    row = np.empty(7)
+    for p in close:
+        n0 = R[0, 0] * normals_obj[p, 0] + R[0, 1] * normals_obj[p, 1] + R[0, 2] * normals_obj[p, 2]
+        n1 = R[1, 0] * normals_obj[p, 0] + R[1, 1] * normals_obj[p, 1] + R[1, 2] * normals_obj[p, 2]
+        n2 = R[2, 0] * normals_obj[p, 0] + R[2, 1] * normals_obj[p, 1] + R[2, 2] * normals_obj[p, 2]
+        r0, r1, r2 = X[p, 0] - c[0], X[p, 1] - c[1], X[p, 2] - c[2]
+        # d/d omega of (omega x r) . n = r x n; then d/d delta = n; then the residual
+        row[0], row[1], row[2] = r1 * n2 - r2 * n1, r2 * n0 - r0 * n2, r0 * n1 - r1 * n0
+        row[3], row[4], row[5] = n0, n1, n2
+        row[6] = (
+            (X[p, 0] - partners[p, 0]) * n0
+            + (X[p, 1] - partners[p, 1]) * n1
+            + (X[p, 2] - partners[p, 2]) * n2
+        )
+        for a in range(7):
+            for k in range(a, 7):
+                M[a, k] += row[a] * row[k]
+    trace = 0.0
+    for a in range(6):
+        trace += M[a, a]
+    A = np.empty((6, 6))
+    b = np.empty(6)
+    step = np.empty(6)
+    for a in range(6):
+        for k in range(6):
+            A[a, k] = M[min(a, k), max(a, k)]
+        A[a, a] += _DAMPING * trace + 1e-300
+        b[a] = -M[a, 6]
+    if not solve6(A, b, step):
+        step[:] = 0.0
+    dR = rotation_matrix(step[:3])
     # x -> dR (x - c) + c + delta for every model point x at the current pose
     R = dR @ R
-    t = dR @ (t - c) + c + delta
+    t = dR @ (t - c) + c + step[3:]
     # the pivot's move plus the rotation's |dR - I|_2 * radius about it, |dR - I|_2 =
     # sqrt(3 - tr dR)
-    rot_gap = math.sqrt(max(0.0, 3.0 - float(dR[0, 0] + dR[1, 1] + dR[2, 2])))
-    return R, t, math.sqrt(float(delta @ delta)) + rot_gap * radius
-
-
-def _plane_step(
-    x: NDArray[np.float64], q: NDArray[np.float64], n: NDArray[np.float64], c: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The Gauss-Newton step ``(omega, delta)`` (a rotation vector about the pivot ``c`` (3,) and
-    a translation, mm) minimising ``sum ((x + omega x (x - c) + delta - q) . n)^2`` over the
-    matched points ``x`` (m, 3), their partners ``q`` (m, 3) and the unit normals ``n`` (m, 3)
-    at ``x``, all camera frame, mm."""
-    J = np.empty((x.shape[0], 7))
-    r = x - c
-    # d/d omega of (omega x r) . n = r x n, written out (np.cross costs more than the rest)
-    J[:, 0] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]
-    J[:, 1] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
-    J[:, 2] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
-    J[:, 3:6] = n
-    J[:, 6] = np.add.reduce((x - q) * n, axis=1)  # the residuals, as a 7th column
-    M = J.T @ J
-    A = M[:6, :6] + (_DAMPING * float(np.trace(M[:6, :6])) + 1e-300) * np.eye(6)
-    ok, step = cv2.solve(A, -M[:6, 6:7], flags=cv2.DECOMP_CHOLESKY)
-    if not ok:
-        ok, step = cv2.solve(A, -M[:6, 6:7], flags=cv2.DECOMP_SVD)
-    step6 = np.asarray(step, dtype=np.float64).reshape(6)
-    return step6[:3].copy(), step6[3:].copy()
+    rot_gap = math.sqrt(max(0.0, 3.0 - (dR[0, 0] + dR[1, 1] + dR[2, 2])))
+    return R, t, math.sqrt(step[3] ** 2 + step[4] ** 2 + step[5] ** 2) + rot_gap * radius
 
 
 def warm_up() -> None:
