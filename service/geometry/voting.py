@@ -150,10 +150,10 @@ def vote_keypoints(
         hy[np.arange(n_kp), best].astype(np.float64),
     )
     # inliers of the best candidate (K, P), then the least-squares intersection of their lines
-    dxb = bx[:, None].astype(np.float32) - px
-    dyb = by[:, None].astype(np.float32) - py
-    dot = vx * dxb + vy * dyb
-    inl_best = (dot > 0) & (dot * dot > c2 * (dxb * dxb + dyb * dyb)) & good
+    inl_best = _voters(
+        px, py, np.ascontiguousarray(vx), np.ascontiguousarray(vy),
+        bx.astype(np.float32), by.astype(np.float32), c2,
+    ) & good  # fmt: skip
     means = _line_intersections(px, py, v, inl_best, np.stack([bx, by], axis=1))
 
     wts = counts.astype(np.float64)
@@ -212,13 +212,40 @@ def _count_votes(
             ax, ay = hx[k, h], hy[k, h]
             n = 0
             for p in range(px.shape[0]):
-                dx = ax - px[p]
-                dy = ay - py[p]
-                d = vx[k, p] * dx + vy[k, p] * dy
-                if d > 0 and d * d > c2 * (dx * dx + dy * dy):
+                if _votes(ax - px[p], ay - py[p], vx[k, p], vy[k, p], c2):
                     n += 1
             counts[k, h] = n
     return counts
+
+
+@kernel
+def _voters(
+    px: NDArray[np.float32],
+    py: NDArray[np.float32],
+    vx: NDArray[np.float32],
+    vy: NDArray[np.float32],
+    bx: NDArray[np.float32],
+    by: NDArray[np.float32],
+    c2: np.float32,
+) -> NDArray[np.bool_]:
+    """(K, P) which pixels vote for each keypoint's point ``(bx[k], by[k])`` (as
+    :func:`_count_votes` counts them)."""
+    out = np.empty(vx.shape, dtype=np.bool_)
+    for k in range(vx.shape[0]):
+        for p in range(px.shape[0]):
+            out[k, p] = _votes(bx[k] - px[p], by[k] - py[p], vx[k, p], vy[k, p], c2)
+    return out
+
+
+@kernel
+def _votes(
+    dx: np.float32, dy: np.float32, vx: np.float32, vy: np.float32, c2: np.float32
+) -> np.bool_:
+    """Whether a pixel with unit vector ``(vx, vy)`` votes for the point ``(dx, dy)`` away:
+    ``v.d > 0`` and ``(v.d)^2 > c^2 |d|^2``, i.e. the cosine exceeds ``c`` (float32 in, as the
+    callers' arrays)."""
+    d = vx * dx + vy * dy
+    return d > 0 and d * d > c2 * (dx * dx + dy * dy)
 
 
 def warm_up() -> None:

@@ -21,7 +21,8 @@ from service.inprocess import InProcessPipeline
 
 KERNELS = [pnp_minimal.posit, pnp_kernels.refine_lm, pnp_kernels.refine_lm_weighted,
            pnp_kernels.sq_errors, pnp_kernels.p3p_chunk_best, pnp_kernels.spread,
-           icp._depth_icp_loop, icp._depth_partners, backproject._fill, voting._count_votes]
+           icp._depth_icp_loop, icp._depth_partners, backproject._fill, voting._count_votes,
+           voting._voters]
 root, examples = Path(sys.argv[1]), Path(sys.argv[1]) / "examples"
 kernels.warm_up()
 warmed = {k.py_func.__name__: [str(s) for s in k.signatures] for k in KERNELS}
