@@ -181,10 +181,11 @@ class _Search:
         return False
 
     def ransac(
-        self, w: NDArray[np.float64] | None, *, iterations: int, confidence: float, seed: int
+        self, weights: NDArray[np.float64], *, iterations: int, confidence: float, seed: int
     ) -> None:
-        """Minimal-sample hypotheses drawn by weight, scored in chunks, each new best one
-        re-solved on its inliers; as many as the adaptive count asks, at most ``iterations``."""
+        """Minimal-sample hypotheses drawn by ``weights`` (n,), scored in chunks, each new best
+        one re-solved on its inliers; as many as the adaptive count asks, at most
+        ``iterations``."""
         prob = self.prob
         n = self.prob.n
         rng = np.random.default_rng(seed)
@@ -192,16 +193,15 @@ class _Search:
         done = 0
         while done < min(needed, iterations):
             m = min(_CHUNK, min(needed, iterations) - done)
-            keys = np.log(rng.random((m, n)))
-            if w is not None:
-                # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement.
-                keys = keys / w
+            # Efraimidis-Spirakis: the largest u^(1/w) are a weighted sample, no replacement
+            # (equal weights of 1 leave the keys, and so the samples, exactly unweighted ones).
+            keys = np.log(rng.random((m, n))) / weights
             samples = np.ascontiguousarray(np.argpartition(-keys, _SAMPLE - 1, axis=1)[:, :_SAMPLE])
             done += m
             cost, R, t = p3p_chunk_best(prob.P, prob.uv, prob.K, samples, self.thr2)
             if cost < self.cost:
                 self._keep((R, t), cost, prob.sq_errors(R, t))
-                self.local_optimisation(np.ones(n) if w is None else w)
+                self.local_optimisation(weights)
                 needed = adaptive_iterations(self.count / n, _SAMPLE, confidence, iterations)
 
 
@@ -307,7 +307,7 @@ def solve_pnp_ransac(
         if search.count < accept:
             search.local_optimisation(weights)
         if search.count < accept and n > _SAMPLE:
-            search.ransac(w, iterations=iterations, confidence=confidence, seed=seed)
+            search.ransac(weights, iterations=iterations, confidence=confidence, seed=seed)
     if search.pose is None or search.count < min_inliers:
         raise SolverFailed(
             f"PnP-RANSAC found no pose with {min_inliers} inliers within {reprojection_px} px"
