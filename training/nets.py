@@ -186,29 +186,42 @@ class Keypoints2D(nn.Module):
         self.register_buffer("grid_x", centres.view(1, g).expand(g, g).reshape(1, 1, 1, -1))
         self.register_buffer("grid_y", centres.view(g, 1).expand(g, g).reshape(1, 1, 1, -1))
 
-    def forward_votes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(votes [B,C,K,M,2] crop-normalised, weights [B,C,M] summing to 1, seg [B,M]);
-        M = (S/4)^2 cells, row-major."""
+    def features4(self, image: torch.Tensor) -> torch.Tensor:
         f4 = self.s4(self.s2(image))
         f8 = self.s8(f4)
         f16 = self.s16(f8)
         u8 = self.up8(torch.cat([f8, F.interpolate(f16, size=f8.shape[-2:])], 1))
-        u4 = self.refine(self.up4(torch.cat([f4, F.interpolate(u8, size=f4.shape[-2:])], 1)))
+        return self.refine(self.up4(torch.cat([f4, F.interpolate(u8, size=f4.shape[-2:])], 1)))
+
+    def vote_planes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(votes [B,C,K,2,M] crop-normalised, x then y planes, weights [B,C,M] summing to 1,
+        seg [B,M]); M = (S/4)^2 cells, row-major."""
+        u4 = self.features4(image)
         B = image.shape[0]
         off = self.offset(u4).flatten(2).view(B, self.c, self.k, 2, -1)
-        vx = self.grid_x + off[:, :, :, 0]
-        vy = self.grid_y + off[:, :, :, 1]
-        votes = torch.stack([vx, vy], -1)
+        votes = off + torch.cat([self.grid_x, self.grid_y], 2).unsqueeze(0)
         seg = self.seg(u4).flatten(1)
         logits = self.weight(u4).flatten(2) + F.logsigmoid(seg).unsqueeze(1)
         return votes, torch.softmax(logits, 2), seg
 
+    def forward_votes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(votes [B,C,K,M,2] crop-normalised, weights [B,C,M] summing to 1, seg [B,M])."""
+        votes, wts, seg = self.vote_planes(image)
+        return votes.transpose(3, 4), wts, seg
+
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        votes, wts, _ = self.forward_votes(image)
-        w = wts.unsqueeze(2).unsqueeze(-1)
-        kp = (votes * w).sum(3)
-        spread = ((votes - kp.unsqueeze(3)) ** 2 * w).sum(3).sum(-1).clamp(min=1e-12).sqrt()
-        return kp, torch.exp(-spread / 0.05)
+        # the weighted means and spreads as matrix products over the cells, on the votes laid
+        # out cells-last: the same sums as (votes * w).sum over [B,C,K,M,2], without the
+        # broadcasts over an interleaved last axis that cost onnxruntime ~45% of the model
+        votes, wts, _ = self.vote_planes(image)
+        B, C, K = votes.shape[:3]
+        planes = votes.flatten(2, 3)  # [B,C,2K,M]
+        w = wts.unsqueeze(-1)  # [B,C,M,1]
+        mean = torch.matmul(planes, w)  # [B,C,2K,1]
+        dev = planes - mean
+        var = torch.matmul(dev * dev, w).view(B, C, K, 2).sum(-1)
+        spread = var.clamp(min=1e-12).sqrt()
+        return mean.view(B, C, K, 2), torch.exp(-spread / 0.05)
 
 
 class MobileKeypoints2D(Keypoints2D):
@@ -254,15 +267,6 @@ class MobileKeypoints2D(Keypoints2D):
         c4, c8, c16 = self.backbone.run(image, (TAP_4, TAP_8, TAP_16))
         u8 = self.lat8(torch.cat([c8, F.interpolate(self.lat16(c16), size=c8.shape[-2:])], 1))
         return self.refine(self.lat4(torch.cat([c4, F.interpolate(u8, size=c4.shape[-2:])], 1)))
-
-    def forward_votes(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        u4 = self.features4(image)
-        B = image.shape[0]
-        off = self.offset(u4).flatten(2).view(B, self.c, self.k, 2, -1)
-        votes = torch.stack([self.grid_x + off[:, :, :, 0], self.grid_y + off[:, :, :, 1]], -1)
-        seg = self.seg(u4).flatten(1)
-        logits = self.weight(u4).flatten(2) + F.logsigmoid(seg).unsqueeze(1)
-        return votes, torch.softmax(logits, 2), seg
 
 
 class MobileVectorField(MobileKeypoints2D):

@@ -55,6 +55,26 @@ def test_pose_models_export_with_dynamic_batch(tmp_path, batch) -> None:
         assert np.abs(kp - ref[0].numpy()).max() < 1e-4
 
 
+@pytest.mark.parametrize("cls", [Keypoints2D, MobileKeypoints2D])
+def test_keypoint_decode_is_the_weighted_mean_and_spread_of_the_votes(cls) -> None:
+    # forward() computes them as matrix products over cells-last planes (the fast ONNX graph);
+    # the reference is the direct formula over forward_votes' [B,C,K,M,2] votes
+    torch.manual_seed(1)
+    model = (cls(size=32, width=8) if cls is Keypoints2D else cls(pretrained=False)).eval()
+    size = model.size
+    img = torch.randn(3, 3, size, size)
+    with torch.no_grad():
+        votes, wts, _ = model.forward_votes(img)
+        kp, conf = model(img)
+    w = wts[:, :, None, :, None].double()
+    v = votes.double()
+    ref_kp = (v * w).sum(3)
+    spread = ((v - ref_kp.unsqueeze(3)) ** 2 * w).sum(3).sum(-1).clamp(min=1e-12).sqrt()
+    assert votes.shape == (3, model.c, model.k, (size // 4) ** 2, 2)
+    assert torch.allclose(kp.double(), ref_kp, atol=1e-5)
+    assert torch.allclose(conf.double(), torch.exp(-spread / 0.05), atol=1e-5)
+
+
 def test_detector_output_layout_and_export(tmp_path) -> None:
     torch.manual_seed(0)
     det = Detector(width=8).eval()
