@@ -4,16 +4,17 @@ compilation."""
 
 from __future__ import annotations
 
-from service.geometry import backproject, icp, pnp_kernels, voting
+from service.geometry import backproject, icp, pnp_kernels, pose_record, voting
 
 __all__ = ["warm_up"]
 
 
 def warm_up() -> None:
     """Compile, or load from numba's cache, every kernel of the PnP solvers, the depth
-    back-projection, the depth-image ICP and PVNet's vote counting, for the argument types the
+    back-projection, the depth-image ICP, PVNet's vote counting and the pose record, for the argument types the
     service passes."""
     pnp_kernels.warm_up()
     backproject.warm_up()
     icp.warm_up()
     voting.warm_up()
+    pose_record.warm_up()

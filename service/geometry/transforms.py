@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError
+from service.geometry import pose_record
 from service.geometry._guards import as_intrinsics, as_matrix, as_points, as_vector
 
 __all__ = [
@@ -90,12 +91,7 @@ def project_points_unchecked(
     """:func:`project_points` for inputs already checked: float64 arrays of shapes (N, 3), (3, 3),
     (3,) and a pinhole (3, 3) (e.g. a solver's pose and a validated camera); the same result,
     without the ~10 us of checks."""
-    X = P @ R.T + t
-    z = X[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (X @ Km[:2].T) / z[:, None]
-    uv[z <= 0] = np.nan
-    return uv
+    return pose_record.project(P, R, t, Km)
 
 
 def quat_xyzw_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
@@ -107,29 +103,8 @@ def quat_xyzw_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
     Returns:
         (4,) float64 unit quaternion, canonical sign ``w >= 0``.
     """
-    # plain floats: numpy scalar arithmetic costs more than the formulas
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = as_rotation(R).tolist()
-    # Shepperd's method: divide by the largest of the four diagonal combinations for stability.
-    tr = m00 + m11 + m22
-    cands = (tr, m00, m11, m22)
-    i = max(range(4), key=cands.__getitem__)  # the first largest, as np.argmax
-    if i == 0:
-        s = 2.0 * math.sqrt(max(1.0 + tr, 0.0))
-        q = (m21 - m12, m02 - m20, m10 - m01, 0.25 * s * s)
-    elif i == 1:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 0.0))
-        q = (0.25 * s * s, m01 + m10, m02 + m20, m21 - m12)
-    elif i == 2:
-        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 0.0))
-        q = (m01 + m10, 0.25 * s * s, m12 + m21, m02 - m20)
-    else:
-        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 0.0))
-        q = (m02 + m20, m12 + m21, 0.25 * s * s, m10 - m01)
-    out = np.asarray(q, dtype=np.float64) / s
-    out /= np.linalg.norm(out)
-    if out[3] < 0:
-        out = -out
-    return out
+    # Shepperd's method, compiled (service.geometry.pose_record)
+    return pose_record.quat_xyzw(as_rotation(R))
 
 
 def matrix_from_quat_xyzw(q: ArrayLike) -> NDArray[np.float64]:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.errors import DegenerateInput, InferenceError
+from service.geometry._guards import all_finite
 from service.geometry.cuboid import fit_cuboid, scale_from_depth
 from service.geometry.densepose import average_poses, select_best_pose
 from service.geometry.pnp import PnPResult, solve_pnp_ransac, solve_pnp_uncertainty
@@ -63,7 +64,7 @@ def _get(outputs: dict[str, np.ndarray], name: str, shape: tuple[int | None, ...
         s is not None and s != d for s, d in zip(shape, a.shape, strict=True)
     ):
         raise InferenceError(f"pose output {name!r} has shape {list(a.shape)}, expected {shape}")
-    if not np.all(np.isfinite(a)):
+    if not all_finite(a):
         raise InferenceError(f"pose output {name!r} holds NaN or Inf")
     return a
 
@@ -119,9 +120,10 @@ def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
     k = len(ctx.obj.keypoints_mm)
     kp = _get(outputs, "keypoints", (k, 2))
     conf = np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
-    if float(conf.mean()) < ctx.solver.min_keypoint_confidence:
+    mean_conf = float(np.add.reduce(conf)) / k  # conf.mean()'s value, without its overhead
+    if mean_conf < ctx.solver.min_keypoint_confidence:
         raise DegenerateInput(
-            f"keypoint confidence {float(conf.mean()):.3f} is under the pipeline's "
+            f"keypoint confidence {mean_conf:.3f} is under the pipeline's "
             f"{ctx.solver.min_keypoint_confidence}",
             field="confidence",
         )
@@ -136,7 +138,9 @@ def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         reprojection_px=ctx.solver.pnp_reprojection_px,
         iterations=ctx.solver.ransac_iterations,
     )
-    confidence = float(conf[res.inlier_mask].mean()) * res.num_inliers / k
+    # the inliers' mean confidence times their share (conf[mask].mean() * n / k, to the bit)
+    n_in = res.num_inliers
+    confidence = float(np.add.reduce(conf[res.inlier_mask])) / n_in * n_in / k
     return _from_pnp(res, confidence, "pnp_ransac_lm")
 
 

@@ -18,11 +18,8 @@ from service.geometry.backproject import (
     backproject_depth_with_pixels,
     sample_indices,
 )
-from service.geometry.transforms import (
-    box_keypoints_mm,
-    project_points_unchecked,
-    quat_xyzw_from_matrix,
-)
+from service.geometry.pose_record import pose_numbers
+from service.geometry.transforms import box_keypoints_mm
 from service.kinds.registry import pose_kind
 from service.kinds.solve import CropContext, Solution
 from service.pipeline.detector import Detections
@@ -88,13 +85,11 @@ def check_deadline(deadline: float, stage: str) -> None:
         raise DeadlineExceeded(f"the request's deadline passed before {stage}")
 
 
-def _finite(pose: Pose) -> bool:
-    """Every number of the pose is finite (extreme inputs can make a solver emit NaN)."""
-    numbers = (pose.R_cam_from_obj, pose.t_cam_from_obj_m, pose.quaternion_xyzw, pose.cuboid_px)
-    scalars = (pose.confidence, pose.solver.reprojection_error_px, *(pose.size_m or ()))
-    # one check over every number at once: a per-array np.all costs more than the arrays
-    flat = np.concatenate([np.ravel(a) for a in numbers])
-    return bool(np.isfinite(flat).all()) and all(v is None or math.isfinite(v) for v in scalars)
+def _finite_scalars(confidence: float, sol: Solution) -> bool:
+    """The pose's scalars are finite (its arrays: :func:`pose_numbers`' flag); extreme inputs can
+    make a solver emit NaN."""
+    scalars = (confidence, sol.reprojection_error_px, *(sol.size_m or ()))
+    return all(v is None or math.isfinite(v) for v in scalars)
 
 
 @dataclass
@@ -276,8 +271,7 @@ class PosePipeline:
             if confidence < q.min_confidence:
                 continue
             t2 = time.perf_counter()  # the pose record is part of the solve stage's time
-            pose = self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K)
-            finite = _finite(pose)
+            pose, finite = self._estimate(crop, sol, R, t_mm, rmse, refined, confidence, q.K)
             solve_s += time.perf_counter() - t2
             if not finite:  # part of the box behind the camera, or a solver's NaN
                 log.debug("dropped a non-finite pose of object %d", crop.object_id)
@@ -295,13 +289,15 @@ class PosePipeline:
         refined: bool,
         confidence: float,
         K: np.ndarray,
-    ) -> PoseEstimate:
+    ) -> tuple[PoseEstimate, bool]:
+        """The pose record, and whether every number in it is finite (part of the box behind the
+        camera, or a solver's NaN, makes it not)."""
         obj = crop.ctx.obj
         box = obj.cuboid_mm if sol.box_mm is None else box_keypoints_mm(sol.box_mm)
         t_mm = np.asarray(t_mm, dtype=np.float64)
         # a solver's pose and the request's checked camera: no need to check them again
-        cuboid = project_points_unchecked(box, R, t_mm, K)
-        return PoseEstimate(
+        quat, cuboid, finite = pose_numbers(box, R, t_mm, K)
+        pose = PoseEstimate(
             object_id=obj.id,
             object_name=obj.name,
             confidence=float(confidence),
@@ -309,7 +305,7 @@ class PosePipeline:
             bbox_xyxy=crop.box,
             R_cam_from_obj=R,
             t_cam_from_obj_m=t_mm / 1000.0,
-            quaternion_xyzw=quat_xyzw_from_matrix(R),
+            quaternion_xyzw=quat,
             cuboid_px=cuboid,
             size_m=sol.size_m,
             solver=SolverInfo(
@@ -320,6 +316,7 @@ class PosePipeline:
                 refined=refined,
             ),
         )
+        return pose, finite and _finite_scalars(pose.confidence, sol)
 
     # -- the whole request ------------------------------------------------------------------
     async def estimate(self, q: PoseQuery) -> PipelineResult:
