@@ -11,8 +11,8 @@ __all__ = ["warm_up"]
 
 def warm_up() -> None:
     """Compile, or load from numba's cache, every kernel of the PnP solvers, the depth
-    back-projection, the depth-image ICP, PVNet's vote counting and the pose record, for the argument types the
-    service passes."""
+    back-projection, the depth-image ICP, PVNet's vote counting and the pose record, for the
+    argument types the service passes."""
     pnp_kernels.warm_up()
     backproject.warm_up()
     icp.warm_up()

@@ -64,6 +64,18 @@ def rotation_matrix(rvec: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 @kernel
+def camera_point(
+    P: NDArray[np.float64], i: int, R: NDArray[np.float64], t: NDArray[np.float64]
+) -> tuple[float, float, float]:
+    """Row ``i`` of the (n, 3) object points ``P`` in the camera frame: ``R P[i] + t``."""
+    px, py, pz = P[i, 0], P[i, 1], P[i, 2]
+    X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
+    Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
+    Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+    return X, Y, Z
+
+
+@kernel
 def sq_errors(
     P: NDArray[np.float64],
     uv: NDArray[np.float64],
@@ -77,10 +89,7 @@ def sq_errors(
     e2 = np.empty(n)
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
     for i in range(n):
-        px, py, pz = P[i, 0], P[i, 1], P[i, 2]
-        X = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz + t[0]
-        Y = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz + t[1]
-        Z = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz + t[2]
+        X, Y, Z = camera_point(P, i, R, t)
         if Z > 0.0:
             xn, yn = X / Z, Y / Z
             du = fx * xn + s * yn + cx - uv[i, 0]

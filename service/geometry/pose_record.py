@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.geometry._jit import kernel
+from service.geometry.pnp_kernels import camera_point
 
 __all__ = ["pose_numbers", "project", "quat_xyzw", "warm_up"]
 
@@ -99,10 +100,7 @@ def _project(
     n = P.shape[0]
     uv = np.empty((n, 2))
     for i in range(n):
-        x, y, z = P[i, 0], P[i, 1], P[i, 2]
-        X = R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0]
-        Y = R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1]
-        Z = R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2]
+        X, Y, Z = camera_point(P, i, R, t)
         if Z > 0:
             uv[i, 0] = (K[0, 0] * X + K[0, 1] * Y + K[0, 2] * Z) / Z
             uv[i, 1] = (K[1, 0] * X + K[1, 1] * Y + K[1, 2] * Z) / Z
