@@ -2,8 +2,9 @@
 
 (1) raw onnxruntime throughput of the pipeline's two models at batch 1/8/32; (2) the in-process
 pipeline (decode -> detect -> crop -> pose -> solve through ``Runtime`` and
-``PosePipeline.estimate``), one frame at a time and N frames concurrently; (5) scaling with
-objects per image and image size.
+``PosePipeline.estimate``), one frame at a time and N frames concurrently, and every pipeline of
+the store one frame at a time with its stages; (5) scaling with objects per image and image
+size.
 """
 
 from __future__ import annotations
@@ -66,19 +67,25 @@ def raw_model_throughput(rt: Runtime, p: PosePipeline, budget_s: float) -> list[
 
 
 # -- (2) in-process pipeline ---------------------------------------------------------------------
-def _query(
+def _build(
     rt: Runtime, p: PosePipeline, frame: Frame, max_det: int | None = None, timeout_s: float = 60
-) -> PoseQuery:
-    """The frame through the service's one query builder (decode, camera, limits)."""
+) -> Any:
+    """The frame through the service's one query builder (decode, camera, limits): the built
+    query, with its decode time."""
     limits = rt.settings.limits.model_copy(
         update={"max_timeout_ms": int(timeout_s * 1000), "max_detections": max_det or 50}
     )
     options = PoseOptions(timeout_ms=int(timeout_s * 1000), max_detections=max_det)
     depth = frame[1] if p.needs_depth else None
-    built = build_query(
+    return build_query(
         frame[0], depth, frame[2], options, limits=limits, pipeline=p, arrived=time.monotonic()
     )
-    return built.query
+
+
+def _query(
+    rt: Runtime, p: PosePipeline, frame: Frame, max_det: int | None = None, timeout_s: float = 60
+) -> PoseQuery:
+    return _build(rt, p, frame, max_det, timeout_s).query
 
 
 async def _one_frame(rt: Runtime, p: PosePipeline, frame: Frame) -> tuple[float, int, int, float]:
@@ -128,6 +135,48 @@ async def inprocess_step(
         # solve time per crop over all frames: the cost of each extra object on real outputs
         "solve_ms_per_crop": float(np.sum(solve) / max(np.sum(crops), 1)),
     }
+
+
+STAGES = ("decode", "preprocess", "detect", "pose", "solve", "refine")
+
+
+async def every_pipeline(
+    rt: Runtime, frames: list[Frame], duration_s: float, warmup_s: float
+) -> list[dict[str, Any]]:
+    """Each pipeline of the store, one frame at a time for ``duration_s`` after ``warmup_s``
+    (with its default refinement; the frames' depth where it takes depth): the p50 frame time
+    and the median of each stage's ``timings_ms`` (decode: the query's)."""
+    rows = []
+    for name, p in sorted(rt.pipelines.items()):
+        if p.needs_depth and any(f[1] is None for f in frames):
+            rows.append({"pipeline": name, "kind": p.kind, "skipped": "no depth in the inputs"})
+            continue
+        lat: list[float] = []
+        stages: dict[str, list[float]] = {k: [] for k in STAGES}
+        t_start = time.monotonic()
+        i = 0
+        while (started := time.monotonic()) < t_start + warmup_s + duration_s:
+            t0 = time.perf_counter()
+            built = await asyncio.to_thread(_build, rt, p, frames[i % len(frames)])
+            result = await p.estimate(built.query)
+            ms = (time.perf_counter() - t0) * 1e3
+            i += 1
+            if started >= t_start + warmup_s:
+                lat.append(ms)
+                timings = {**result.timings_ms, "decode": built.decode_ms}
+                for k in STAGES:
+                    stages[k].append(timings.get(k, 0.0))
+        rows.append(
+            {
+                "pipeline": name,
+                "kind": p.kind,
+                "needs_depth": p.needs_depth,
+                "frames": len(lat),
+                "p50_ms": float(np.percentile(lat, 50)) if lat else None,
+                "stages_ms": {k: float(np.median(v)) if v else None for k, v in stages.items()},
+            }
+        )
+    return rows
 
 
 # -- (5) scaling -------------------------------------------------------------------------------
@@ -225,9 +274,15 @@ async def size_scaling(
 
 # -- the three sections on one runtime ------------------------------------------------------------
 async def inprocess_sections(
-    store: Path, pipeline: str | None, frames: list[Frame], a: argparse.Namespace
+    store: Path,
+    pipeline: str | None,
+    frames: list[Frame],
+    a: argparse.Namespace,
+    frames_with_depth: list[Frame] | None = None,
 ) -> dict[str, Any]:
-    """Sections (1), (2) and (5) on one ``Runtime``; also the pipeline's name, kind, depth need."""
+    """Sections (1), (2) and (5) on one ``Runtime``; also the pipeline's name, kind, depth need.
+    ``frames_with_depth``: the inputs with their depth images, for every pipeline's row of (2)
+    (default ``frames``)."""
     rt = Runtime(Settings.model_validate({"store": store}))
     p = rt.pipeline(pipeline)
     await rt.start()
@@ -239,6 +294,10 @@ async def inprocess_sections(
         out["inprocess"] = [
             await inprocess_step(rt, p, frames, n, a.duration, a.warmup) for n in a.inproc
         ]
+        print("[perf] (2) every pipeline at concurrency 1", file=sys.stderr)
+        out["pipelines"] = await every_pipeline(
+            rt, frames_with_depth or frames, a.duration / 2, a.warmup / 2
+        )
         print("[perf] (5) scaling", file=sys.stderr)
         out["objects"] = objects_scaling(rt, p, frames[0], a.budget)
         out["sizes"] = await size_scaling(rt, p, frames[0], a.sizes, a.budget)

@@ -10,6 +10,8 @@ from benchmarks.bench_gpu import gpu_markdown, gpu_target
 from service.bench.plot import Series, line_chart, side_by_side, write_png
 from service.bench.report import format_table
 
+PIPELINE_STAGES = ("decode", "preprocess", "detect", "pose", "solve", "refine")
+
 
 def _at(steps: list[dict], c: int) -> dict | None:
     return next((s for s in steps if s["concurrency"] == c), None)
@@ -106,6 +108,17 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
                 "the default pipeline <= 60 ms per 640x480 frame at concurrency 1 (in process)",
                 f"p50 {single['p50_ms']:.1f} ms (pipeline {r.get('pipeline', '?')})",
                 single["p50_ms"] <= 60.0,
+            )
+        )
+    timed = [row for row in r.get("pipelines") or [] if row.get("p50_ms") is not None]
+    if timed:
+        slowest = max(timed, key=lambda row: row["p50_ms"])
+        out.append(
+            (
+                "every pipeline <= 80 ms per frame at concurrency 1 (in process)",
+                f"slowest {slowest['pipeline']} p50 {slowest['p50_ms']:.1f} ms "
+                f"({len(timed)} pipelines, section 2)",
+                slowest["p50_ms"] <= 80.0,
             )
         )
     out += geometry_targets(r.get("geometry"))
@@ -227,6 +240,29 @@ def write_markdown(r: dict[str, Any], out: Path, img_dir: Path) -> None:
             f"| {s['concurrency']} | {s['frames']} | {s['throughput_fps']:.1f} | "
             f"{s['p50_ms']:.1f} | {s['p99_ms']:.1f} | {s['mean_det_batch']:.2f} |"
         )
+    if r.get("pipelines"):
+        L += [
+            "",
+            "Every pipeline of the store, one frame at a time (its default refinement; depth "
+            "where it takes depth): p50 frame time and the median of each stage's `timings_ms`.",
+            "",
+            "| pipeline | kind | frames | p50 ms | "
+            + " | ".join(f"{k} ms" for k in PIPELINE_STAGES)
+            + " |",
+            "|---|---|---:|---:|" + "---:|" * len(PIPELINE_STAGES),
+        ]
+        for row in r["pipelines"]:
+            if row.get("p50_ms") is None:
+                L.append(f"| {row['pipeline']} | {row['kind']} | – | {row.get('skipped', '–')} |")
+                continue
+            st = row["stages_ms"]
+            cells = " | ".join(
+                "–" if st.get(k) is None else f"{st[k]:.1f}" for k in PIPELINE_STAGES
+            )
+            L.append(
+                f"| {row['pipeline']} | {row['kind']} | {row['frames']} | "
+                f"{row['p50_ms']:.1f} | {cells} |"
+            )
     L += [
         "",
         "## 3. The service over HTTP",

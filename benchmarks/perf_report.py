@@ -147,7 +147,8 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine_info(),
             "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         }
-        r.update(asyncio.run(inprocess_sections(store, a.pipeline, frames, a)))
+        with_depth = frames if needs_depth else read_frames(inputs, True)
+        r.update(asyncio.run(inprocess_sections(store, a.pipeline, frames, a, with_depth)))
         r["settings"] = {"intra_op_threads": r.pop("intra_op_threads")}
         # one line and no figures without onnxruntime's CUDA provider (benchmarks/bench_gpu.py)
         r["gpu"] = asyncio.run(gpu_section(store, a.pipeline, frames, a))

@@ -53,6 +53,38 @@ def test_targets_are_judged_from_the_sections() -> None:
     assert {name: ok for name, _, ok in evaluate_targets(r)}[raw] is False
 
 
+def test_every_pipeline_target_is_judged_by_the_slowest_and_shown_per_stage(tmp_path) -> None:
+    from benchmarks.perf_markdown import write_markdown
+
+    rows = [
+        {"pipeline": "a", "kind": "keypoints2d", "frames": 40, "p50_ms": 55.0,
+         "stages_ms": {"decode": 1.0, "detect": 30.0, "pose": 20.0, "solve": 1.5}},
+        {"pipeline": "b", "kind": "densepose", "frames": 30, "p50_ms": 79.5,
+         "stages_ms": {"decode": 4.0, "detect": 30.0, "pose": 25.0, "solve": 2.0,
+                       "refine": 9.0}},
+        {"pipeline": "c", "kind": "nocs", "skipped": "no depth in the inputs"},
+    ]  # fmt: skip
+    r = {"http": {}, "raw": [], "inprocess": [], "objects": [], "pipelines": rows}
+    name = "every pipeline <= 80 ms per frame at concurrency 1 (in process)"
+    met = {n: (ok, d) for n, d, ok in evaluate_targets(r)}
+    assert met[name] == (True, "slowest b p50 79.5 ms (2 pipelines, section 2)")
+    rows[0]["p50_ms"] = 80.5
+    met = {n: (ok, d) for n, d, ok in evaluate_targets(r)}
+    assert met[name][0] is False and met[name][1].startswith("slowest a p50 80.5 ms")
+    r.update(
+        command="x", date="d", wall_s=1.0, store="s", store_note=None, quick=False,
+        pipeline="a", kind="keypoints2d", inputs="i", frames=4, with_depth=False,
+        machine={"cpu": "c", "cores": 2, "load_avg_1m": 0.1, "python": "3"},
+        settings={"intra_op_threads": 2}, servers={"sextant": "s"}, bench_command="b",
+        sizes=[], errors={}, targets=evaluate_targets(r),
+    )  # fmt: skip
+    out = tmp_path / "perf.md"
+    write_markdown(r, out, tmp_path / "perf")
+    text = out.read_text()
+    assert "| b | densepose | 30 | 79.5 | 4.0 | – | 30.0 | 25.0 | 2.0 | 9.0 |" in text
+    assert "| c | nocs | – | no depth in the inputs |" in text
+
+
 def test_geometry_targets_are_read_from_bench_geometry_output() -> None:
     text = (
         "# machine: test\npnp_ransac_lm_9 58.0\nicp_2000 15609.3\n"
