@@ -17,9 +17,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import as_points, as_weights, require_finite_pose
+from service.geometry._jit import kernel
 from service.geometry.ransac import adaptive_iterations
 
-__all__ = ["RigidFit", "kabsch", "umeyama", "fit_rigid_ransac"]
+__all__ = ["RigidFit", "kabsch", "umeyama", "fit_rigid_ransac", "warm_up"]
 
 _RANK_RATIO = 1e-9  # second singular value of the cross-covariance below this * first: rank <= 1
 _CHUNK = 64  # RANSAC hypotheses fitted and scored at once
@@ -239,6 +240,8 @@ def fit_rigid_ransac(
     if n < 3:
         raise DegenerateInput(f"a rigid fit needs at least 3 usable points, got {n}", field="src")
     S, D = (S_all, D_all) if n == n_total else (S_all[idx], D_all[idx])
+    # writable C-ordered: the layout the compiled scoring was warmed up for
+    S, D = np.require(S, np.float64, ("C", "W")), np.require(D, np.float64, ("C", "W"))
     w = None if w_all is None else w_all[idx]
     thr2 = float(inlier_threshold) ** 2
     rng = np.random.default_rng(seed)
@@ -269,14 +272,11 @@ def fit_rigid_ransac(
             continue
         any_valid = True
         R, t, s = R[ok], t[ok], s[ok]
-        pred = s[:, None, None] * np.matmul(S, R.transpose(0, 2, 1)) + t[:, None, :]
-        diff = pred - D
-        e2 = np.einsum("hnk,hnk->hn", diff, diff)
-        costs = np.minimum(e2, thr2).sum(axis=1)
-        h = int(np.argmin(costs))
-        if costs[h] < best_cost:
-            best_cost = float(costs[h])
-            best_inliers = e2[h] < thr2
+        h, cost = _best_hypothesis(S, D, R, t, s, thr2, best_cost)
+        if h >= 0:
+            best_cost = cost
+            res = s[h] * (S @ R[h].T) + t[h] - D
+            best_inliers = np.einsum("nk,nk->n", res, res) < thr2
             ratio = float(best_inliers.mean())
             needed = adaptive_iterations(ratio, _SAMPLE, confidence, iterations)
     if not any_valid:
@@ -302,3 +302,53 @@ def fit_rigid_ransac(
     mask[idx[inliers]] = True
     require_finite_pose(R1, t1, "the RANSAC rigid fit")
     return RigidFit(R1, t1, s1, rmse, mask, int(inliers.sum()))
+
+
+@kernel
+def _best_hypothesis(
+    S: NDArray[np.float64],
+    D: NDArray[np.float64],
+    R: NDArray[np.float64],
+    t: NDArray[np.float64],
+    s: NDArray[np.float64],
+    thr2: float,
+    bound: float,
+) -> tuple[int, float]:
+    """The first of the hypotheses ``s[h] R[h] S + t[h]`` (H of them) with the lowest MSAC cost
+    ``sum_i min(|s R S_i + t - D_i|^2, thr2)`` under ``bound``, and that cost; (-1, bound) when
+    none is under it. A hypothesis stops being scored once its partial cost reaches the best so
+    far; a non-finite one is never chosen."""
+    best_h, best = -1, bound
+    for h in range(R.shape[0]):
+        sc = s[h]
+        r00, r01, r02 = R[h, 0, 0], R[h, 0, 1], R[h, 0, 2]
+        r10, r11, r12 = R[h, 1, 0], R[h, 1, 1], R[h, 1, 2]
+        r20, r21, r22 = R[h, 2, 0], R[h, 2, 1], R[h, 2, 2]
+        t0, t1, t2 = t[h, 0], t[h, 1], t[h, 2]
+        cost = 0.0
+        for i in range(S.shape[0]):
+            x, y, z = S[i, 0], S[i, 1], S[i, 2]
+            dx = sc * (r00 * x + r01 * y + r02 * z) + t0 - D[i, 0]
+            dy = sc * (r10 * x + r11 * y + r12 * z) + t1 - D[i, 1]
+            dz = sc * (r20 * x + r21 * y + r22 * z) + t2 - D[i, 2]
+            e2 = dx * dx + dy * dy + dz * dz
+            if e2 < thr2:
+                cost += e2
+            elif e2 >= thr2:
+                cost += thr2
+            else:  # NaN: a non-finite hypothesis
+                cost = np.nan
+                break
+            if cost >= best:
+                break
+        if cost < best:
+            best_h, best = h, cost
+    return best_h, best
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the hypothesis scoring, for the float64 arrays
+    :func:`fit_rigid_ransac` passes."""
+    S = np.random.default_rng(0).normal(size=(8, 3))
+    R = np.repeat(np.eye(3)[None], 2, axis=0)
+    _best_hypothesis(S, S + 1.0, R, np.ones((2, 3)), np.ones(2), 1.0, math.inf)
