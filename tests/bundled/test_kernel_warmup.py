@@ -17,14 +17,14 @@ CHECK = """
 import json, sys
 from pathlib import Path
 from service.geometry import (backproject, icp, kernels, pnp_kernels, pnp_minimal,
-                              pose_record, rigid, voting)
+                              pose_record, rigid, visibility, voting)
 from service.inprocess import InProcessPipeline
 
 KERNELS = [pnp_minimal.posit, pnp_kernels.refine_lm, pnp_kernels.refine_lm_weighted,
            pnp_kernels.sq_errors, pnp_kernels.p3p_chunk_best, pnp_kernels.spread,
            icp._depth_icp_loop, icp._depth_partners, backproject._fill, voting._count_votes,
            voting._voters, pose_record._numbers, pose_record._quat, pose_record._project,
-           rigid._best_hypothesis]
+           rigid._best_hypothesis, visibility._visible]
 root, examples = Path(sys.argv[1]), Path(sys.argv[1]) / "examples"
 kernels.warm_up()
 warmed = {k.py_func.__name__: [str(s) for s in k.signatures] for k in KERNELS}
