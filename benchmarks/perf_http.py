@@ -1,14 +1,18 @@
 """Sections (3) and (4) of the performance report: load over HTTP on 127.0.0.1.
 
 (3) the service (``sextant serve``), (4) the naive FastAPI app (batch 1, no queues) and the same
-pipeline under LitServe's batching; each server is started here on a free port, loaded with
-``sextant bench``'s closed loop, and stopped.
+pipeline under LitServe's batching. All three are started here on free ports and stay up while
+``sextant bench``'s closed loop takes one concurrency step on each in turn (the order rotating
+from step to step): the servers are compared within a minute of each other, not over the
+report's whole run, on a machine whose speed drifts by up to 2x within an hour. An idle server
+costs memory, not CPU (no spinning threads).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,39 +42,61 @@ def http_sections(store: Path, inputs: Path, r: dict[str, Any], a: argparse.Name
     lines), ``r["errors"]`` and ``r["bench_command"]``."""
     reqs = load_inputs(inputs, pipeline=r["pipeline"], with_depth=r["needs_depth"])
     r["http"], r["servers"], r["errors"] = {}, {}, {}
-    for name in SERVERS:
-        port = free_port()
-        cmd, ready = server_commands(store, r["pipeline"], port)[name]
-        r["servers"][name] = " ".join(["python" if c == sys.executable else c for c in cmd])
-        print(f"[perf] ({3 if name == 'sextant' else 4}) {name} over HTTP", file=sys.stderr)
-        try:
-            with running(
-                cmd,
-                port,
-                ready_path=ready,
-                timeout_s=READY_TIMEOUT_S,
-                env=SERVER_ENV,
-                cwd=ROOT,
-                name=name,
-            ) as server:
-                report = asyncio.run(
-                    run_bench(
-                        server.url,
-                        reqs,
-                        concurrency=a.concurrency,
-                        duration_s=a.duration,
-                        warmup_s=a.warmup,
-                        label=name,
+    with contextlib.ExitStack() as stack:
+        urls: dict[str, str] = {}
+        for name in SERVERS:
+            port = free_port()
+            cmd, ready = server_commands(store, r["pipeline"], port)[name]
+            r["servers"][name] = " ".join(["python" if c == sys.executable else c for c in cmd])
+            print(f"[perf] ({3 if name == 'sextant' else 4}) starting {name}", file=sys.stderr)
+            try:
+                server = stack.enter_context(
+                    running(
+                        cmd,
+                        port,
+                        ready_path=ready,
+                        timeout_s=READY_TIMEOUT_S,
+                        env=SERVER_ENV,
+                        cwd=ROOT,
+                        name=name,
                     )
                 )
-            r["http"][name] = report["steps"]
-        except (RuntimeError, OSError) as exc:
-            r["http"][name] = None
-            r["errors"][name] = str(exc).splitlines()[-1][:300] if str(exc) else repr(exc)
+            except (RuntimeError, OSError) as exc:
+                r["http"][name] = None
+                r["errors"][name] = _reason(exc)
+                continue
+            urls[name] = server.url
+            r["http"][name] = []
+        for k, c in enumerate(a.concurrency):
+            order = list(urls)[k % max(len(urls), 1) :] + list(urls)[: k % max(len(urls), 1)]
+            for name in order:
+                if r["http"][name] is None:
+                    continue
+                try:
+                    report = asyncio.run(
+                        run_bench(
+                            urls[name],
+                            reqs,
+                            concurrency=[c],
+                            duration_s=a.duration,
+                            warmup_s=a.warmup,
+                            label=name,
+                        )
+                    )
+                    r["http"][name].extend(report["steps"])
+                except (RuntimeError, OSError) as exc:
+                    r["http"][name] = None
+                    r["errors"][name] = _reason(exc)
     r["bench_command"] = (
-        f"sextant bench --url http://127.0.0.1:PORT --inputs {inputs} --concurrency "
-        + ",".join(map(str, a.concurrency))
+        f"sextant bench --url http://127.0.0.1:PORT --inputs {inputs} --concurrency C"
         + f" --duration {a.duration:g}s --warmup {a.warmup:g}s"
         + f" --pipeline {r['pipeline']}"
         + ("" if r["needs_depth"] else " --no-depth")
+        + " for C in "
+        + ",".join(map(str, a.concurrency))
+        + ", one step on each server in turn"
     )
+
+
+def _reason(exc: BaseException) -> str:
+    return str(exc).splitlines()[-1][:300] if str(exc) else repr(exc)
