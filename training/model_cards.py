@@ -68,7 +68,9 @@ ARCH_PRETRAINED = {
         "`keypoints [B,8,9,2]`, crop-normalised), `confidence = exp(-spread / 0.05)`. Losses: "
         "smooth L1 on keypoints and on the votes of object cells, BCE on the mask, the nearer of "
         "the two keypoint sets under the object's symmetry. Trained on crops of ground-truth "
-        "visible boxes jittered by +-15% (scale, shift)."
+        "visible boxes jittered by +-15% (scale, shift). The exported graph takes the weighted "
+        "means and spreads as matrix products over the cells (session 10; the same sums, 0.57x "
+        "the onnxruntime time per crop of the broadcast form it replaced)."
     ),
     "lmo-pvnet": (
         "PVNet-style vector field on lmo-kp2d's trunk (the same MobileNetV2 strides 4/8/16 of "
