@@ -163,7 +163,10 @@ def evaluate(
         scores = score_errors(errs, ds.models_info)
         scores["speed"] = speed_summary(timings.per_image_s, timings.stages_ms)
         scores["speed"]["failed_images"] = len(timings.failures)
-        scores["detector"] = detector_recall(targets, gts, dict(zip(images, calls, strict=True)))
+        found = dict(zip(images, calls, strict=True))
+        scores["detector"] = detector_recall(targets, gts, found)
+        # the real-photograph issue's definition: gts at least 30% visible
+        scores["detector_visib30"] = detector_recall(targets, gts, found, min_visib=0.3)
         scores["sizes"] = size_scores(
             targets, gts, dict(zip(images, sizes, strict=True)), ds.models_info
         )
@@ -202,13 +205,16 @@ def markdown(summary: dict[str, Any]) -> str:
         counts = [per.get(str(o), {}).get("n_targets", 0) for o in obj_ids]
         lines.append("| instances | " + " | ".join(map(str, counts)) + f" | {sum(counts)} |")
     for name, p in pipes.items():
-        det = p["scores"]["detector"]
-        rec = [det["per_object"].get(str(o), {}).get("recall") for o in obj_ids]
-        lines.append(
-            f"| {name}: detector recall (boxes of its poses, IoU >= 0.5) | "
-            + " | ".join(_pct(v) for v in rec)
-            + f" | {_pct(det['recall'])} |"
-        )
+        for key, label in (("detector", ""), ("detector_visib30", ", visib_fract >= 0.3")):
+            det = p["scores"].get(key)
+            if det is None:  # a record from before the figure existed
+                continue
+            rec = [det["per_object"].get(str(o), {}).get("recall") for o in obj_ids]
+            lines.append(
+                f"| {name}: detector recall (boxes of its poses, IoU >= 0.5{label}) | "
+                + " | ".join(_pct(v) for v in rec)
+                + f" | {_pct(det['recall'])} |"
+            )
     for name, p in pipes.items():
         s = p["scores"]
         add = [s["per_object"].get(str(o), {}).get("ADD(-S)_0.1d") for o in obj_ids]
@@ -246,14 +252,15 @@ SIDE_BY_SIDE = (  # (column, key of mean_over_objects)
 
 def side_by_side(summary: dict[str, Any]) -> str:
     """One row per pipeline: the means over objects of the classic and BOP metrics, ADD(-S) on
-    the heavily occluded targets, detector recall and the median time per frame."""
+    the heavily occluded targets, detector recall (all targets, and those at least 30% visible)
+    and the median time per frame."""
     cols = [c for c, _ in SIDE_BY_SIDE]
     lines = [
         "| pipeline (pose model) | "
         + " | ".join(cols)
-        + " | ADD(-S), visib < 0.5 | detector recall | ms / frame | 3D IoU 50 | 3D IoU 75 "
-        "| scale error |",
-        "|---" + "|---:" * (len(cols) + 6) + "|",
+        + " | ADD(-S), visib < 0.5 | detector recall | detector recall, visib >= 0.3 "
+        "| ms / frame | 3D IoU 50 | 3D IoU 75 | scale error |",
+        "|---" + "|---:" * (len(cols) + 7) + "|",
     ]
     for name, p in summary["pipelines"].items():
         s = p["scores"]
@@ -264,6 +271,7 @@ def side_by_side(summary: dict[str, Any]) -> str:
             f"| {name} ({p['pose_model']}) | "
             + " | ".join(_pct(mean.get(k)) for _, k in SIDE_BY_SIDE)
             + f" | {_pct(occ.get('ADD(-S)_0.1d'))} | {_pct(s['detector']['recall'])} | "
+            f"{_pct((s.get('detector_visib30') or {}).get('recall'))} | "
             f"{s['speed']['median_latency_ms']:.0f} | {_pct(size.get('iou50'))} | "
             f"{_pct(size.get('iou75'))} | {_pct(size.get('median_scale_error'))} |"
         )

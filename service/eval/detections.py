@@ -50,6 +50,8 @@ def detector_recall(
     targets: Sequence[Target],
     gts: Mapping[tuple[int, int], Sequence[GtInstance]],
     detections: Mapping[tuple[int, int], Sequence[Detection]],
+    *,
+    min_visib: float = 0.0,
 ) -> dict[str, Any]:
     """Detector recall and false positives, overall and per object, as a JSON-ready dict.
 
@@ -58,9 +60,12 @@ def detector_recall(
         gts: (scene_id, im_id) -> the image's gt instances (``BopDataset.gt``), every target
             image included.
         detections: (scene_id, im_id) -> the image's detections (missing: none).
+        min_visib: only valid gts at least this visible count (e.g. 0.3, a detection benchmark's
+            rule); a detection that takes a less visible gt is neither a hit nor a false
+            positive.
 
     Returns:
-        ``{iou_threshold, recall, true_positives, targets, false_positives, images,
+        ``{iou_threshold, min_visib, recall, true_positives, targets, false_positives, images,
         false_positives_per_image, per_object: {obj_id: {n_targets, recall}}}``; recalls are
         fractions (None without targets).
     """
@@ -75,7 +80,8 @@ def detector_recall(
         for obj in sorted({g.obj_id for g in image_gts} | {d.obj_id for d in dets}):
             obj_gts = [g for g in image_gts if g.obj_id == obj]
             count = inst.get((*img, obj), 0)
-            valid = valid_gts(np.array([g.visib_fract for g in obj_gts]), count)
+            visib = np.array([g.visib_fract for g in obj_gts])
+            valid = valid_gts(visib, count) & (visib >= min_visib)
             tp, fp = _match([d for d in dets if d.obj_id == obj], obj_gts, valid)
             if count:
                 n_valid[obj] = n_valid.get(obj, 0) + int(valid.sum())
@@ -84,6 +90,7 @@ def detector_recall(
     total, tp_all = sum(n_valid.values()), sum(tps.values())
     return {
         "iou_threshold": DET_IOU,
+        "min_visib": min_visib,
         "recall": tp_all / total if total else None,
         "true_positives": tp_all,
         "targets": total,

@@ -57,3 +57,16 @@ def test_no_detections_and_no_targets() -> None:
     assert res["recall"] == 0.0 and res["false_positives"] == 0 and res["images"] == 1
     empty = detector_recall([], {}, {})
     assert empty["recall"] is None and empty["false_positives_per_image"] is None
+
+
+def test_a_visibility_floor_drops_the_less_visible_targets_without_counting_their_hits() -> None:
+    gts = {IMG: [gt(1, (10, 10, 40, 20), 0.25), gt(2, (100, 50, 30, 30), 0.6)]}
+    found = {IMG: [Detection(1, 0.9, (10, 10, 50, 30))]}  # only the 25% visible object
+    every = detector_recall(TARGETS, gts, found)
+    assert every["recall"] == pytest.approx(0.5) and every["min_visib"] == 0.0
+    floor = detector_recall(TARGETS, gts, found, min_visib=0.3)
+    assert floor["targets"] == 1 and floor["recall"] == 0.0
+    assert floor["false_positives"] == 0  # its hit on the 25% visible object is not a miss
+    assert floor["per_object"]["1"] == {"n_targets": 0, "recall": None}
+    found[IMG].append(Detection(2, 0.8, (100, 50, 130, 80)))
+    assert detector_recall(TARGETS, gts, found, min_visib=0.3)["recall"] == 1.0
