@@ -143,10 +143,9 @@ DATA=$V3 round nocs r6 38 1e-4 train_pbr
 DATA=$V3 round pvnet r3 100 4e-4 train_pbr &
 DATA=$V3 round dense r3 100 1.5e-4 train_pbr &
 wait
-# session 10: pvnet r4 (110 min) with dense r4 (55 min) beside its second half
-DATA=$V3 round pvnet r4 110 3e-4 train_pbr &
-DATA=$V3 round dense r4 55 1e-4 train_pbr &
-wait
+# session 10: pvnet r4, beside a dense round 4 (55 min, lr 1e-4, from r3) that was not shipped
+# (lmo-dense -0.5 / -0.4 points ADD(-S) on test_shift / test_dense with ICP)
+DATA=$V3 round pvnet r4 110 3e-4 train_pbr
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

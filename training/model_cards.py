@@ -150,7 +150,9 @@ ROUNDS = {
         "--max-minutes 100 --anneal-minutes 99 --threads 1 --resume` (starts from "
         "`training/weights/lmo-kp2d.fp16.pt`); round 2 on `--data training/data/lmo_v3 --split "
         "train_pbr` with `--lr 5e-4 --max-minutes 30 --anneal-minutes 29`; round 3 the same "
-        "with `--lr 4e-4 --max-minutes 100 --anneal-minutes 99` (beside dense r3)"
+        "with `--lr 4e-4 --max-minutes 100 --anneal-minutes 99` (beside dense r3); round 4 "
+        "the same with `--lr 3e-4 --max-minutes 110 --anneal-minutes 109` (beside a dense "
+        "round 4 that was not shipped)"
     ),
     "lmo-nocs": (
         "round 1 `python -m training.train_pose --kind nocs --data training/data/lmo_v2 "
