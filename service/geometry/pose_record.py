@@ -116,8 +116,8 @@ def _numbers(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
     q = _quat(R)
     uv = _project(box, R, t, K)
-    finite = np.isfinite(R).all() and np.isfinite(t).all()
-    finite = finite and np.isfinite(q).all() and np.isfinite(uv).all()
+    finite = bool(np.isfinite(R).all() and np.isfinite(t).all())
+    finite = finite and bool(np.isfinite(q).all() and np.isfinite(uv).all())
     return q, uv, finite
 
 
