@@ -7,10 +7,9 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.bench_gpu import gpu_markdown, gpu_target
+from benchmarks.perf_inprocess import STAGES as PIPELINE_STAGES
 from service.bench.plot import Series, line_chart, side_by_side, write_png
 from service.bench.report import format_table
-
-PIPELINE_STAGES = ("decode", "preprocess", "detect", "pose", "solve", "refine")
 
 
 def _at(steps: list[dict], c: int) -> dict | None:
