@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from service.pipeline.detector import Detections
-from service.pipeline.query import PoseOptions, build_query
+from service.pipeline.query import BuiltQuery, PoseOptions, build_query
 from service.pipeline.runner import PosePipeline, PoseQuery
 from service.runtime import Runtime
 from service.settings import Settings
@@ -69,7 +69,7 @@ def raw_model_throughput(rt: Runtime, p: PosePipeline, budget_s: float) -> list[
 # -- (2) in-process pipeline ---------------------------------------------------------------------
 def _build(
     rt: Runtime, p: PosePipeline, frame: Frame, max_det: int | None = None, timeout_s: float = 60
-) -> Any:
+) -> BuiltQuery:
     """The frame through the service's one query builder (decode, camera, limits): the built
     query, with its decode time."""
     limits = rt.settings.limits.model_copy(

@@ -19,9 +19,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar, cast
 
+import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["kernel", "seed_cache"]
+__all__ = ["kernel", "kernel_array", "seed_cache"]
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -33,6 +35,20 @@ def kernel(fn: F) -> F:
         return cast("F", njit(cache=True, nogil=True)(fn))
     except RuntimeError:  # "cannot cache function ...: no locator available"
         return cast("F", njit(nogil=True)(fn))
+
+
+def kernel_array(a: ArrayLike) -> NDArray[np.float64]:
+    """``a`` as a writable C-ordered float64 array, a copy only where it is not one: numba
+    compiles one version of a kernel per layout and write flag, and the warm-ups compile this
+    one, so a caller's read-only or transposed array never costs a compilation in a request."""
+    if (
+        isinstance(a, np.ndarray)
+        and a.dtype == np.float64
+        and a.flags.c_contiguous
+        and a.flags.writeable
+    ):
+        return a
+    return np.array(a, dtype=np.float64, order="C")
 
 
 def seed_cache(seed: Path, cache_dir: str | None = None) -> bool:

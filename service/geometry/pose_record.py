@@ -15,23 +15,15 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from service.geometry._jit import kernel
+from service.geometry._jit import kernel, kernel_array
 from service.geometry.pnp_kernels import camera_point
 
 __all__ = ["pose_numbers", "project", "quat_xyzw", "warm_up"]
 
 
-def _plain(a: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``a`` as a writable C-ordered float64 array (a copy only where it is not one): numba
-    compiles one version per layout and write flag, and the warm-up compiles this one."""
-    if a.dtype == np.float64 and a.flags.c_contiguous and a.flags.writeable:
-        return a
-    return np.array(a, dtype=np.float64, order="C")
-
-
 def quat_xyzw(R: NDArray[np.float64]) -> NDArray[np.float64]:
     """Unit quaternion ``(x, y, z, w)``, ``w >= 0``, of a (3, 3) rotation matrix."""
-    return _quat(_plain(R))
+    return _quat(kernel_array(R))
 
 
 def project(
@@ -39,7 +31,7 @@ def project(
 ) -> NDArray[np.float64]:
     """(N, 2) pixels of (N, 3) object points under ``R``, ``t`` and a pinhole ``K``; NaN for a
     point with camera depth ``z <= 0``."""
-    return _project(_plain(P), _plain(R), _plain(t), _plain(K))
+    return _project(kernel_array(P), kernel_array(R), kernel_array(t), kernel_array(K))
 
 
 def pose_numbers(
@@ -47,7 +39,7 @@ def pose_numbers(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], bool]:
     """(quaternion (4,), the box points projected (N, 2), whether every number of R, t, the
     quaternion and the projection is finite)."""
-    return _numbers(_plain(box), _plain(R), _plain(t), _plain(K))
+    return _numbers(kernel_array(box), kernel_array(R), kernel_array(t), kernel_array(K))
 
 
 @kernel

@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from service.errors import DegenerateInput, ShapeError, SolverFailed
 from service.geometry._guards import as_points, as_weights, require_finite_pose
-from service.geometry._jit import kernel
+from service.geometry._jit import kernel, kernel_array
 from service.geometry.ransac import adaptive_iterations
 
 __all__ = ["RigidFit", "kabsch", "umeyama", "fit_rigid_ransac", "warm_up"]
@@ -241,7 +241,7 @@ def fit_rigid_ransac(
         raise DegenerateInput(f"a rigid fit needs at least 3 usable points, got {n}", field="src")
     S, D = (S_all, D_all) if n == n_total else (S_all[idx], D_all[idx])
     # writable C-ordered: the layout the compiled scoring was warmed up for
-    S, D = np.require(S, np.float64, ("C", "W")), np.require(D, np.float64, ("C", "W"))
+    S, D = kernel_array(S), kernel_array(D)
     w = None if w_all is None else w_all[idx]
     thr2 = float(inlier_threshold) ** 2
     rng = np.random.default_rng(seed)

@@ -9,7 +9,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from service.geometry._jit import kernel
+from service.geometry._jit import kernel, kernel_array
 from service.geometry.pnp_kernels import camera_point
 
 __all__ = ["visible_points", "warm_up"]
@@ -31,9 +31,9 @@ def visible_points(
     cells. Every point when fewer than 3 would be kept, and when the projection is not finite or
     spreads over an absurd grid (a pose that puts points just in front of the lens)."""
     return _visible(
-        np.require(pts_obj_mm, np.float64, ("C", "W")),
-        np.require(R_cam_from_obj, np.float64, ("C", "W")),
-        np.require(t_cam_from_obj_mm, np.float64, ("C", "W")),
+        kernel_array(pts_obj_mm),
+        kernel_array(R_cam_from_obj),
+        kernel_array(t_cam_from_obj_mm),
         float(K[0, 0]),
         float(K[1, 1]),
         float(K[0, 2]),
