@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import statistics
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -37,13 +39,7 @@ def raw_model_throughput(rt: Runtime, p: PosePipeline, budget_s: float) -> list[
     rows = []
     for model in (p.detector, p.pose_model):
         for b in BATCHES:
-            feeds = {}
-            for spec in model.manifest.inputs:
-                shape = [b] + [
-                    d if d > 0 else max(model.manifest.preprocess.num_points, 1)
-                    for d in spec.shape[1:]
-                ]
-                feeds[spec.name] = rng.standard_normal(shape).astype(spec.dtype)
+            feeds = _random_feeds(model, b, rng)
             for _ in range(2):
                 model.session.run(feeds)
             times: list[float] = []
@@ -64,6 +60,64 @@ def raw_model_throughput(rt: Runtime, p: PosePipeline, budget_s: float) -> list[
                 }
             )
     return rows
+
+
+def _random_feeds(model: Any, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    feeds = {}
+    for spec in model.manifest.inputs:
+        shape = [batch] + [
+            d if d > 0 else max(model.manifest.preprocess.num_points, 1) for d in spec.shape[1:]
+        ]
+        feeds[spec.name] = rng.standard_normal(shape).astype(spec.dtype)
+    return feeds
+
+
+CEILING_POSE_BATCH = 8
+
+
+def model_ceiling(p: PosePipeline, crops_per_frame: float, budget_s: float) -> dict[str, Any]:
+    """Frames/s of the pipeline's two models alone, nothing else running: per frame one
+    detector image (batch 1, its best size here) and ``crops_per_frame`` pose crops (calls of
+    ``CEILING_POSE_BATCH``, a fraction carried over to the next frame). Two ways to fill the
+    cores: (a) one caller, each call on all the intra-op threads (the lanes' ``wide``
+    sessions); (b) two callers side by side, each call on one thread (the ``narrow`` ones, as
+    the naive app's concurrent requests run). The better of the two bounds what any server of
+    these models can do on this machine: the throughput targets are read against it."""
+    rng = np.random.default_rng(1)
+    det = _random_feeds(p.detector, 1, rng)
+    pose = _random_feeds(p.pose_model, CEILING_POSE_BATCH, rng)
+
+    def loop(lane: str, stop_at: float, counts: list[int], k: int) -> None:
+        sessions = (p.detector.session, p.pose_model.session)
+        pins = [
+            s.pinned(lane) if hasattr(s, "pinned") else contextlib.nullcontext() for s in sessions
+        ]
+        debt = 0.0
+        with pins[0], pins[1]:
+            while time.perf_counter() < stop_at:
+                sessions[0].run(det)
+                debt += crops_per_frame
+                while debt >= CEILING_POSE_BATCH:
+                    sessions[1].run(pose)
+                    debt -= CEILING_POSE_BATCH
+                counts[k] += 1
+
+    out: dict[str, Any] = {"crops_per_frame": crops_per_frame, "pose_batch": CEILING_POSE_BATCH}
+    for name, callers, lane in (("one_caller_fps", 1, "wide"), ("two_callers_fps", 2, "narrow")):
+        loop(lane, time.perf_counter() + min(1.0, budget_s / 2), [0], 0)  # warm
+        counts = [0] * callers
+        t0 = time.perf_counter()
+        stop_at = t0 + budget_s
+        threads = [
+            threading.Thread(target=loop, args=(lane, stop_at, counts, k)) for k in range(callers)
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        out[name] = sum(counts) / (time.perf_counter() - t0)
+    out["fps"] = max(out["one_caller_fps"], out["two_callers_fps"])
+    return out
 
 
 # -- (2) in-process pipeline ---------------------------------------------------------------------
@@ -294,6 +348,10 @@ async def inprocess_sections(
         out["inprocess"] = [
             await inprocess_step(rt, p, frames, n, a.duration, a.warmup) for n in a.inproc
         ]
+        crops = next((s["mean_crops"] for s in out["inprocess"] if s.get("mean_crops")), None)
+        if crops:
+            print("[perf] (1) the models' ceiling on both cores", file=sys.stderr)
+            out["ceiling"] = model_ceiling(p, crops, 2 * a.budget)
         print("[perf] (2) every pipeline at concurrency 1", file=sys.stderr)
         out["pipelines"] = await every_pipeline(
             rt, frames_with_depth or frames, a.duration / 2, a.warmup / 2

@@ -31,6 +31,18 @@ def _raw_limit_fps(raw: list[dict], crops_per_frame: float) -> float | None:
     return 1.0 / (1.0 / det["items_per_s"] + crops_per_frame / pose["items_per_s"])
 
 
+def _against_ceiling(r: dict[str, Any], needed_rps: float) -> str:
+    """The throughput a target needs, beside the models' own ceiling (section 1)."""
+    cap = r.get("ceiling")
+    if not cap:
+        return ""
+    verdict = "above" if needed_rps > cap["fps"] else "within"
+    return (
+        f"; the target needs {needed_rps:.1f} req/s, {verdict} the models' ceiling of "
+        f"{cap['fps']:.1f} frames/s on this machine"
+    )
+
+
 def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
     """The performance issue's targets (ratios in one run) and the default pipeline's cost."""
     svc = r["http"].get("sextant") or []
@@ -58,6 +70,7 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
                 else "none"
             )
         )
+        detail += _against_ceiling(r, 1.2 * peak["throughput_rps"])
         out.append(("peak throughput >= 1.2x LitServe's at equal or lower p99", detail, met))
     s16, n16 = _at(svc, 16), _at(naive, 16)
     if s16 and n16 and n16["throughput_rps"] > 0:
@@ -65,7 +78,8 @@ def evaluate_targets(r: dict[str, Any]) -> list[tuple[str, str, bool | None]]:
         out.append(
             (
                 ">= 2x the naive app's throughput at concurrency 16",
-                f"{s16['throughput_rps']:.1f} vs {n16['throughput_rps']:.1f} req/s ({ratio:.2f}x)",
+                f"{s16['throughput_rps']:.1f} vs {n16['throughput_rps']:.1f} req/s ({ratio:.2f}x)"
+                + _against_ceiling(r, 2.0 * n16["throughput_rps"]),
                 ratio >= 2.0,
             )
         )
@@ -222,6 +236,16 @@ def write_markdown(r: dict[str, Any], out: Path, img_dir: Path) -> None:
                 f"\nBest batch size for the {role}: **{b['batch']}** "
                 f"({b['items_per_s']:.1f} items/s)."
             )
+    cap = r.get("ceiling")
+    if cap:
+        L.append(
+            f"\nThe models' ceiling on this machine (nothing but the two models running, one "
+            f"detector image and {cap['crops_per_frame']:.1f} pose crops a frame, pose calls of "
+            f"{cap['pose_batch']}): one caller on all the intra-op threads "
+            f"{cap['one_caller_fps']:.1f} frames/s, two callers side by side on one thread each "
+            f"{cap['two_callers_fps']:.1f} frames/s. No server of these models can pass "
+            f"**{cap['fps']:.1f} frames/s** here; the throughput targets are read against it."
+        )
     L += [
         "",
         f"![raw onnxruntime throughput]({rel}/raw_onnxruntime.png)",

@@ -18,7 +18,15 @@ import numpy as np
 
 from service.geometry.transforms import box_keypoints_mm
 from training.crops import NORMALISATION
-from training.lmo import OBJ_IDS, OBJ_NAMES, add_lmo_dir_arg, load_mesh, models_info, symmetries
+from training.lmo import (
+    KEYPOINT_SETS,
+    OBJ_IDS,
+    OBJ_NAMES,
+    add_lmo_dir_arg,
+    load_mesh,
+    models_info,
+    symmetries,
+)
 from training.paths import record_path
 
 SCALE = NORMALISATION.scale
@@ -39,7 +47,7 @@ N_SURFACE_POINTS = 2000
 # lmo-rgbd has moved to lmo-nocs)
 TRAINED_LATER = {
     "lmo-pvnet": "LM-O objects from RGB, PVNet-style: detector + mask and unit vectors to the "
-    "box keypoints, RANSAC voting + uncertainty-aware PnP",
+    "model's keypoints, RANSAC voting + uncertainty-aware PnP",
     "lmo-kp3d": "LM-O objects from RGB-D: detector + 3D box keypoints voted from depth points "
     "+ Kabsch (lmo-rgbd's model before lmo-nocs)",
     "lmo-dense": "LM-O objects from RGB-D, DenseFusion-style: detector + a pose per depth point "
@@ -199,8 +207,10 @@ def _preprocess(h: int, w: int, **extra: Any) -> dict[str, Any]:
     }
 
 
-def write_manifest(store: Path, name: str) -> Path | None:
-    """models/<name>/manifest.json from the exported graph and its export record."""
+def write_manifest(store: Path, name: str, lmo_dir: str | Path | None = None) -> Path | None:
+    """models/<name>/manifest.json from the exported graph and its export record; a model
+    trained to other keypoints than the box's (the record's ``keypoints``) gets them as its
+    ``keypoints_mm``."""
     rec_path = record_path(f"{name}.export.json")
     onnx_path = store / "models" / name / "1" / "model.onnx"
     if rec_path is None or not onnx_path.exists():
@@ -233,6 +243,13 @@ def write_manifest(store: Path, name: str) -> Path | None:
         man["preprocess"] = _preprocess(
             s, s, crop_padding=rec["padding"], num_points=rec["num_points"]
         )
+        keypoints = rec.get("keypoints", "box")
+        if keypoints != "box":
+            kps = KEYPOINT_SETS[keypoints](lmo_dir)
+            man["keypoints_mm"] = {
+                str(o): [[round(float(v), 4) for v in p] for p in kp]
+                for o, kp in zip(OBJ_IDS, kps, strict=True)
+            }
     order = [
         "name",
         "role",
@@ -244,6 +261,7 @@ def write_manifest(store: Path, name: str) -> Path | None:
         "classes",
         "batching",
         "postprocess",
+        "keypoints_mm",
     ]
     man = {k: man[k] for k in order if k in man}
     path = store / "models" / name / "manifest.json"
@@ -260,7 +278,7 @@ def main(argv: list[str] | None = None) -> None:
     print(write_object_set(store, a.lmo_dir))
     write_pipelines(store)
     for name in ("lmo-detector", *POSE_KINDS):
-        print(name, write_manifest(store, name))
+        print(name, write_manifest(store, name, a.lmo_dir))
 
 
 if __name__ == "__main__":

@@ -20,7 +20,7 @@ from torch.utils.data import Dataset
 from service.eval.bop_io import BopDataset
 from service.pipeline.preprocess import crop_and_resize, crop_window
 from training.crops import box_points, normalise, xyxy_from_xywh
-from training.lmo import OBJ_IDS, all_keypoints_mm, models_info
+from training.lmo import KEYPOINT_SETS, OBJ_IDS, models_info
 
 INST_DTYPE = np.dtype(
     [
@@ -268,7 +268,8 @@ class PoseSet(Dataset):
     normalised object coordinates of each mask cell's depth point (:func:`nocs_targets`); with
     ``points_uv`` (and num_points) also points_uv [N,2], each point's pixel in the crop (the
     service's ``points_uv`` input), and kp_obj [K,3] the keypoints in the object frame, metres.
-    Keypoints come from the LM-O models_info of ``lmo_dir`` (see ``training.lmo``).
+    ``keypoints``: the set of ``training.lmo.KEYPOINT_SETS`` (``box``: the 8 box corners and
+    the centre, from the models_info of ``lmo_dir``; ``fps``: PVNet's surface keypoints).
     """
 
     def __init__(
@@ -285,13 +286,14 @@ class PoseSet(Dataset):
         lmo_dir: str | Path | None = None,
         nocs: bool = False,
         points_uv: bool = False,
+        keypoints: str = "box",
     ) -> None:
         self.c, self.size, self.pad, self.n = cache, size, padding, num_points
         self.mask_size, self.nocs, self.points_uv = mask_size, nocs, points_uv
         self.augment, self.seed, self.jitter = augment, seed, jitter
         ins = cache.instances
         self.rows = ins[(ins["visib"] >= min_visib) & (ins["px_visib"] >= 100)]
-        self.kp_mm = all_keypoints_mm(lmo_dir).astype(np.float64)
+        self.kp_mm = KEYPOINT_SETS[keypoints](lmo_dir).astype(np.float64)
         # each object's first discrete symmetry (identity when there is none): the losses take
         # the nearer of a target and its twin under it, so symmetric objects have one target
         info = models_info(lmo_dir)

@@ -31,6 +31,9 @@ __all__ = [
     "models_info",
     "load_mesh",
     "all_keypoints_mm",
+    "fps_keypoints_mm",
+    "farthest_points",
+    "KEYPOINT_SETS",
     "symmetries",
 ]
 
@@ -118,6 +121,42 @@ def all_keypoints_mm(root: str | Path | None = None) -> np.ndarray:
     """float32 [8,9,3]: the box keypoints of every object, in class-index order, mm."""
     info = models_info(root)
     return np.stack([box_keypoints_mm(info[o]) for o in OBJ_IDS]).astype(np.float32)
+
+
+def farthest_points(points: np.ndarray, start: np.ndarray, n: int) -> np.ndarray:
+    """``n`` of ``points`` [N,3] by farthest-point sampling: each the point farthest from
+    ``start`` [3] and the ones already taken (PVNet's keypoint choice). Deterministic."""
+    if n > len(points):
+        raise ValueError(f"{n} points asked of {len(points)}")
+    nearest = np.linalg.norm(points - start, axis=1)
+    picked = []
+    for _ in range(n):
+        i = int(np.argmax(nearest))
+        picked.append(i)
+        nearest = np.minimum(nearest, np.linalg.norm(points - points[i], axis=1))
+    return points[picked]
+
+
+@lru_cache(maxsize=4)
+def _fps_keypoints(root: Path, n: int) -> np.ndarray:
+    info = models_info(root)
+    out = []
+    for o in OBJ_IDS:
+        centre = box_keypoints_mm(info[o])[-1]
+        surface = farthest_points(load_mesh(o, root).vertices_mm, centre, n)
+        out.append(np.vstack([surface, centre]))
+    return np.stack(out).astype(np.float32)
+
+
+def fps_keypoints_mm(root: str | Path | None = None, n: int = 8) -> np.ndarray:
+    """float32 [8,n+1,3]: PVNet's keypoints of every object, in class-index order, mm: ``n``
+    mesh vertices by farthest-point sampling from the box centre, then the box centre (the
+    layout of the box keypoints, whose last is the centre too)."""
+    return _fps_keypoints(lmo_dir(root).resolve(), n).copy()
+
+
+# the keypoint sets a pose model can be trained to (``PoseSet(keypoints=...)``)
+KEYPOINT_SETS = {"box": all_keypoints_mm, "fps": fps_keypoints_mm}
 
 
 def symmetries(info: dict[str, Any]) -> tuple[list[list[float]], list[dict[str, Any]]]:

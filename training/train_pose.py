@@ -53,6 +53,9 @@ CONFIGS = {
         "arch": "mobilenetv2_vf",
         "pretrained": WEIGHTS_SOURCE,
         "init_from": "lmo-kp2d",
+        # from round 5 on: 8 surface keypoints by farthest-point sampling + the centre (PVNet's
+        # choice; rounds 1-4 voted the box corners, which lie off the object)
+        "keypoints": "fps",
     },
     # NOCS maps on lmo-kp2d's trunk; the service fits them to the depth (Umeyama with scale)
     "nocs": {
@@ -320,6 +323,7 @@ def main(argv: list[str] | None = None) -> None:
             mask_size=cfg.get("mask_size", 0),
             nocs=cfg.get("nocs", False),
             points_uv=cfg.get("points_uv", False),
+            keypoints=cfg.get("keypoints", "box"),
         )
         for s in splits
     ]

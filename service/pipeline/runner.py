@@ -34,7 +34,7 @@ from service.pipeline.refine import refine_with_depth
 from service.poses import Pose, SolverInfo
 from service.store.loader import LoadedModel
 from service.store.manifest import ModelManifest, PipelineManifest
-from service.store.objects import ObjectSet
+from service.store.objects import ObjectSet, with_model_keypoints
 
 log = logging.getLogger("sextant.pipeline")
 
@@ -131,6 +131,8 @@ class PosePipeline:
         self.detector = detector
         self.pose_model = pose_model
         self.objects = objects
+        # the objects with the pose model's own keypoints where its manifest gives them
+        self._pose_objects = with_model_keypoints(objects.objects, pose_model.manifest.keypoints_mm)
         self.detector_worker = detector_worker
         self.pose_worker = pose_worker
         self.kind = pose_model.manifest.kind
@@ -201,7 +203,7 @@ class PosePipeline:
                         points_uv = window.to_input_px(uv_px[idx], size).astype(np.float32)
             ctx = CropContext(
                 window=window,
-                obj=self.objects.objects[oid],
+                obj=self._pose_objects[oid],
                 K=q.K,
                 solver=self.manifest.solver,
                 input_size=size,

@@ -151,10 +151,13 @@ def _check_pipeline(
     k = keypoint_count(pose)
     if k is not None:
         for oid in pose.classes:
-            have = len(objects[oid].keypoints_mm)
+            own = pose.keypoints_mm
+            have = len(own[oid]) if own is not None else len(objects[oid].keypoints_mm)
             if have != k:
+                whose = "its manifest gives" if own is not None else "has"
                 raise ManifestError(
-                    f"pose model {pose.name!r} predicts {k} keypoints but object {oid} has {have}",
+                    f"pose model {pose.name!r} predicts {k} keypoints but object {oid} "
+                    f"{whose} {have}",
                     path=str(path),
                     field="pose_model",
                 )

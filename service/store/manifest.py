@@ -88,6 +88,22 @@ class ModelManifest(_Strict):
     classes: list[int] = Field(min_length=1)
     batching: Batching = Field(default_factory=Batching)
     postprocess: Postprocess = Field(default_factory=Postprocess)
+    # a keypoint model's own keypoints per object id (object frame, mm), where it was trained
+    # to other points than the object set's (PVNet's surface keypoints); every class then
+    keypoints_mm: dict[int, list[tuple[float, float, float]]] | None = None
+
+    @model_validator(mode="after")
+    def _keypoints_cover_the_classes(self) -> ModelManifest:
+        if self.keypoints_mm is not None:
+            if set(self.keypoints_mm) != set(self.classes):
+                raise ValueError(
+                    f"keypoints_mm has objects {sorted(self.keypoints_mm)}, "
+                    f"the classes are {sorted(self.classes)}"
+                )
+            counts = {len(v) for v in self.keypoints_mm.values()}
+            if len(counts) != 1 or min(counts) < 3:
+                raise ValueError("keypoints_mm needs the same number (>= 3) for every object")
+        return self
 
     def input(self, name: str) -> TensorSpec | None:
         return next((t for t in self.inputs if t.name == name), None)

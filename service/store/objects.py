@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -132,3 +133,19 @@ def load_object_set(folder: Path) -> ObjectSet:
             ),
         )
     return ObjectSet(name=manifest.name, objects=objects)
+
+
+def with_model_keypoints(
+    objects: Mapping[int, ObjectModel],
+    keypoints_mm: Mapping[int, Sequence[Sequence[float]]] | None,
+) -> dict[int, ObjectModel]:
+    """The objects as a pose model sees them: with the model's own keypoints (its manifest's
+    ``keypoints_mm``, mm) in place of the object set's where it gives them."""
+    if not keypoints_mm:
+        return dict(objects)
+    return {
+        oid: replace(o, keypoints_mm=np.asarray(keypoints_mm[oid], dtype=np.float64))
+        if oid in keypoints_mm
+        else o
+        for oid, o in objects.items()
+    }

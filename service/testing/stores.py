@@ -177,8 +177,12 @@ def write_detector(folder: Path, kind: str = "yolov8") -> Path:
     return folder
 
 
-def _pose_outputs(kind: str, box_img: np.ndarray, depth_mm: np.ndarray) -> dict[str, np.ndarray]:
-    kps_mm = box_keypoints_mm(BOX_MM)
+def _pose_outputs(
+    kind: str, box_img: np.ndarray, depth_mm: np.ndarray, kps_mm: np.ndarray | None = None
+) -> dict[str, np.ndarray]:
+    """The constant outputs that encode the scene's pose for ``kind``; the keypoint kinds
+    predict ``kps_mm`` (default: the object set's box keypoints)."""
+    kps_mm = box_keypoints_mm(BOX_MM) if kps_mm is None else kps_mm
     k = len(kps_mm)
     window = crop_window(box_img, PADDING)
     s = CROP
@@ -296,8 +300,15 @@ def write_densepose_uv(root: Path) -> str:
     return "test-densepose-uv"
 
 
-def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
-    """A store with a detector and one pipeline ``test-<kind>`` per kind, all on one scene."""
+KEYPOINT_KINDS = ("keypoints2d", "vectorfield", "keypoints3d")
+
+
+def build_store(
+    root: Path, kinds: tuple[str, ...] = KINDS, model_keypoints_mm: np.ndarray | None = None
+) -> Scenario:
+    """A store with a detector and one pipeline ``test-<kind>`` per kind, all on one scene.
+    ``model_keypoints_mm`` (K, 3): the keypoint kinds' models predict these instead of the
+    object set's box keypoints and declare them in their manifests (``keypoints_mm``)."""
     rgb_png, depth_png, depth_mm = scene_images()
     _, box_img = detection_box()
     write_detector(root / "models/det")
@@ -314,21 +325,20 @@ def build_store(root: Path, kinds: tuple[str, ...] = KINDS) -> Scenario:
             conf[17] = 0.95
             _densepose_graph(path, depth_mm, box_img, conf)
         else:
-            outs = _pose_outputs(kind, box_img, depth_mm)
+            outs = _pose_outputs(kind, box_img, depth_mm, model_keypoints_mm)
             constant_model(path, {n: ["B", *s[0][1:]] for n, s in inputs.items()}, outs)
-        _write(
-            root,
-            f"models/{name}/manifest.json",
-            _manifest(
-                name,
-                "pose",
-                kind,
-                inputs,
-                {n: (s, "float32") for n, s in _OUT_SPECS[kind].items()},
-                input_size=[CROP, CROP],
-                **extra,
-            ),
+        manifest = _manifest(
+            name,
+            "pose",
+            kind,
+            inputs,
+            {n: (s, "float32") for n, s in _OUT_SPECS[kind].items()},
+            input_size=[CROP, CROP],
+            **extra,
         )
+        if model_keypoints_mm is not None and kind in KEYPOINT_KINDS:
+            manifest["keypoints_mm"] = {str(OBJECT_ID): model_keypoints_mm.tolist()}
+        _write(root, f"models/{name}/manifest.json", manifest)
         _write_pipeline(root, f"test-{kind}", name, kind, default=kind == kinds[0])
     pts = box_surface_points(2000, seed=1).astype(np.float32)
     (root / "objects/test/points").mkdir(parents=True, exist_ok=True)

@@ -53,6 +53,36 @@ def test_targets_are_judged_from_the_sections() -> None:
     assert {name: ok for name, _, ok in evaluate_targets(r)}[raw] is False
 
 
+def test_throughput_targets_are_set_beside_the_models_ceiling() -> None:
+    r = {
+        "http": {
+            "sextant": [_step(16, 90, 80.0, 100.0)],
+            "naive": [_step(16, 100, 150.0, 300.0)],
+            "litserve": [_step(16, 180, 90.0, 120.0)],
+        },
+        "raw": [], "inprocess": [], "objects": [],
+        "ceiling": {"fps": 210.0, "one_caller_fps": 150.0, "two_callers_fps": 210.0},
+    }  # fmt: skip
+    met = {name: detail for name, detail, _ in evaluate_targets(r)}
+    lit = met["peak throughput >= 1.2x LitServe's at equal or lower p99"]
+    assert lit.endswith("needs 216.0 req/s, above the models' ceiling of 210.0 frames/s on this "
+                        "machine")  # fmt: skip
+    naive16 = met[">= 2x the naive app's throughput at concurrency 16"]
+    assert "needs 200.0 req/s, within the models' ceiling of 210.0" in naive16
+
+
+def test_the_models_ceiling_runs_both_ways_on_the_fixture_store(scenario: Scenario) -> None:
+    from benchmarks.perf_inprocess import model_ceiling
+    from service.runtime import Runtime
+    from service.settings import Settings
+
+    rt = Runtime(Settings.model_validate({"store": scenario.store, "batching": {"warmup": False}}))
+    cap = model_ceiling(rt.pipeline("test-keypoints2d"), 2.5, 0.2)
+    assert cap["one_caller_fps"] > 0 and cap["two_callers_fps"] > 0
+    assert cap["fps"] == max(cap["one_caller_fps"], cap["two_callers_fps"])
+    assert cap["crops_per_frame"] == 2.5 and cap["pose_batch"] == 8
+
+
 def test_every_pipeline_target_is_judged_by_the_slowest_and_shown_per_stage(tmp_path) -> None:
     from benchmarks.perf_markdown import write_markdown
 
