@@ -114,12 +114,22 @@ def _from_fit(
     )
 
 
-def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``keypoints`` (K, 2) crop-normalised, ``confidence`` (K,) -> weighted PnP-RANSAC + LM;
-    for a category-level object, the cuboid fit of :func:`solve_category_cuboid`."""
+def keypoints2d_image_px(
+    outputs: dict[str, np.ndarray], ctx: CropContext
+) -> tuple[np.ndarray, np.ndarray]:
+    """A ``keypoints2d`` crop's keypoints in image pixels (K, 2) and their confidences (K,)
+    in 0..1."""
     k = len(ctx.obj.keypoints_mm)
     kp = _get(outputs, "keypoints", (k, 2))
     conf = np.clip(_get(outputs, "confidence", (k,)), 0.0, 1.0)
+    return ctx.window.to_image_px(kp), conf
+
+
+def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """``keypoints`` (K, 2) crop-normalised, ``confidence`` (K,) -> weighted PnP-RANSAC + LM;
+    for a category-level object, the cuboid fit of :func:`solve_category_cuboid`."""
+    uv_px, conf = keypoints2d_image_px(outputs, ctx)
+    k = len(conf)
     mean_conf = float(np.add.reduce(conf)) / k  # conf.mean()'s value, without its overhead
     if mean_conf < ctx.solver.min_keypoint_confidence:
         raise DegenerateInput(
@@ -127,7 +137,6 @@ def solve_keypoints2d(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
             f"{ctx.solver.min_keypoint_confidence}",
             field="confidence",
         )
-    uv_px = ctx.window.to_image_px(kp)
     if ctx.obj.scale_axis is not None:
         return solve_category_cuboid(uv_px, conf, ctx)
     res = solve_pnp_ransac(
@@ -181,8 +190,19 @@ def solve_category_cuboid(uv_px: np.ndarray, conf: np.ndarray, ctx: CropContext)
     )
 
 
-def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
-    """``mask`` (M, M), ``vectors`` (2K, M, M) -> RANSAC voting -> uncertainty-aware PnP.
+@dataclass(frozen=True)
+class VotedKeypoints:
+    """A ``vectorfield`` crop's voted keypoints in image pixels."""
+
+    uv_px: np.ndarray  # (K, 2)
+    cov_px2: np.ndarray  # (K, 2, 2)
+    inlier_fraction: np.ndarray  # (K,)
+    mask_mean: float  # mean probability over the mask pixels that voted
+
+
+def vectorfield_image_px(outputs: dict[str, np.ndarray], ctx: CropContext) -> VotedKeypoints:
+    """``mask`` (M, M), ``vectors`` (2K, M, M) -> RANSAC voting -> the keypoints and their
+    covariances in image pixels.
 
     The maps are the crop's size (M = S) or coarser (M = S / stride): map cell ``j`` covers crop
     pixels ``stride*j .. stride*(j+1) - 1``."""
@@ -201,10 +221,19 @@ def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solut
         min_pixels=ctx.solver.min_mask_pixels,
     )
     u, v = ctx.window.map_to_image_px(vote.means_px[:, 0], vote.means_px[:, 1], m, s)
-    uv_px = np.stack([u, v], axis=1)
-    cov_px2 = vote.covariances_px2 * (ctx.window.side / m) ** 2
-    res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, uv_px, cov_px2, ctx.K)
-    confidence = float(mask_p[mask].mean()) * float(np.mean(vote.inlier_fraction))
+    return VotedKeypoints(
+        np.stack([u, v], axis=1),
+        vote.covariances_px2 * (ctx.window.side / m) ** 2,
+        vote.inlier_fraction,
+        float(mask_p[mask].mean()),
+    )
+
+
+def solve_vectorfield(outputs: dict[str, np.ndarray], ctx: CropContext) -> Solution:
+    """The keypoints voted by :func:`vectorfield_image_px` -> uncertainty-aware PnP."""
+    kp = vectorfield_image_px(outputs, ctx)
+    res = solve_pnp_uncertainty(ctx.obj.keypoints_mm, kp.uv_px, kp.cov_px2, ctx.K)
+    confidence = kp.mask_mean * float(np.mean(kp.inlier_fraction))
     return _from_pnp(res, confidence, "voting_uncertainty_pnp")
 
 

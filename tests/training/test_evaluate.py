@@ -11,60 +11,10 @@ import pytest
 
 from service.eval.bop_io import Target
 from service.eval.cli import add_eval_parser
-from service.testing.stores import BOX_MM, DIAMETER_MM, OBJECT_ID, box_surface_points, build_store
+from service.testing.stores import OBJECT_ID
 from training.evaluate import evaluate, first_frames, markdown, side_by_side, split_name
 
 PIPELINES = ("test-keypoints2d", "test-keypoints3d")
-
-
-@pytest.fixture(scope="module")
-def store_and_dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    """The fixture store (graphs that encode a known pose) and a one-frame BOP dataset of it."""
-    root = tmp_path_factory.mktemp("eval")
-    sc = build_store(root / "store", kinds=("keypoints2d", "keypoints3d"))
-    models = root / "data" / "models_eval"
-    models.mkdir(parents=True)
-    info = {str(OBJECT_ID): {"diameter": DIAMETER_MM, **BOX_MM}}
-    (models / "models_info.json").write_text(json.dumps(info))
-    pts = box_surface_points(500, seed=3)
-    ply = [
-        "ply",
-        "format ascii 1.0",
-        f"element vertex {len(pts)}",
-        "property float x",
-        "property float y",
-        "property float z",
-        "element face 0",
-        "property list uchar int vertex_indices",
-        "end_header",
-        *(f"{x:.4f} {y:.4f} {z:.4f}" for x, y, z in pts),
-    ]
-    (models / f"obj_{OBJECT_ID:06d}.ply").write_text("\n".join(ply) + "\n")
-    scene = root / "data" / "test" / "000000"
-    (scene / "rgb").mkdir(parents=True)
-    (scene / "depth").mkdir()
-    (scene / "rgb" / "000000.png").write_bytes(sc.rgb_png)
-    (scene / "depth" / "000000.png").write_bytes(sc.depth_png)
-    K = [sc.camera["fx"], 0, sc.camera["cx"], 0, sc.camera["fy"], sc.camera["cy"], 0, 0, 1]
-    x1, y1, x2, y2 = (float(v) for v in sc.box_xyxy)
-    files = {
-        "scene_camera": {"0": {"cam_K": K, "depth_scale": 1.0}},
-        "scene_gt": {
-            "0": [
-                {
-                    "cam_R_m2c": sc.R_cam_from_obj.reshape(-1).tolist(),
-                    "cam_t_m2c": sc.t_cam_from_obj_mm.tolist(),
-                    "obj_id": OBJECT_ID,
-                }
-            ]
-        },
-        "scene_gt_info": {
-            "0": [{"visib_fract": 1.0, "bbox_visib": [x1, y1, x2 - x1, y2 - y1]}],
-        },
-    }
-    for name, obj in files.items():
-        (scene / f"{name}.json").write_text(json.dumps(obj))
-    return root / "store", root / "data"
 
 
 @pytest.mark.slow
