@@ -4,8 +4,10 @@
 pipeline under LitServe's batching. All three are started here on free ports and stay up while
 ``sextant bench``'s closed loop takes one concurrency step on each in turn (the order rotating
 from step to step): the servers are compared within a minute of each other, not over the
-report's whole run, on a machine whose speed drifts by up to 2x within an hour. An idle server
-costs memory, not CPU (no spinning threads).
+report's whole run, on a machine whose speed drifts by up to 2x within an hour. While one server
+is measured the others are paused (SIGSTOP to their process groups, SIGCONT after): an idle
+LitServe is not idle (its worker processes poll their queues, ~4% of a core), and on 2 cores that
+cost the service 2-3 ms of p50 at concurrency 1.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from typing import Any
 
 from service.bench.cli import run_bench
 from service.bench.inputs import load_inputs
-from service.testing.server import free_port, running, sextant_command
+from service.testing.server import ServerProcess, free_port, paused, running, sextant_command
 
 ROOT = Path(__file__).resolve().parents[1]
 SERVER_ENV = {"SEXTANT_LOG_LEVEL": "warning", "PYTHONPATH": str(ROOT)}
@@ -44,6 +46,7 @@ def http_sections(store: Path, inputs: Path, r: dict[str, Any], a: argparse.Name
     r["http"], r["servers"], r["errors"] = {}, {}, {}
     with contextlib.ExitStack() as stack:
         urls: dict[str, str] = {}
+        servers: dict[str, ServerProcess] = {}
         for name in SERVERS:
             port = free_port()
             cmd, ready = server_commands(store, r["pipeline"], port)[name]
@@ -66,23 +69,26 @@ def http_sections(store: Path, inputs: Path, r: dict[str, Any], a: argparse.Name
                 r["errors"][name] = _reason(exc)
                 continue
             urls[name] = server.url
+            servers[name] = server
             r["http"][name] = []
         for k, c in enumerate(a.concurrency):
             order = list(urls)[k % max(len(urls), 1) :] + list(urls)[: k % max(len(urls), 1)]
             for name in order:
                 if r["http"][name] is None:
                     continue
+                others = [s for n, s in servers.items() if n != name]
                 try:
-                    report = asyncio.run(
-                        run_bench(
-                            urls[name],
-                            reqs,
-                            concurrency=[c],
-                            duration_s=a.duration,
-                            warmup_s=a.warmup,
-                            label=name,
+                    with paused(others):
+                        report = asyncio.run(
+                            run_bench(
+                                urls[name],
+                                reqs,
+                                concurrency=[c],
+                                duration_s=a.duration,
+                                warmup_s=a.warmup,
+                                label=name,
+                            )
                         )
-                    )
                     r["http"][name].extend(report["steps"])
                 except (RuntimeError, OSError) as exc:
                     r["http"][name] = None
@@ -94,7 +100,7 @@ def http_sections(store: Path, inputs: Path, r: dict[str, Any], a: argparse.Name
         + ("" if r["needs_depth"] else " --no-depth")
         + " for C in "
         + ",".join(map(str, a.concurrency))
-        + ", one step on each server in turn"
+        + ", one step on each server in turn, the others paused"
     )
 
 

@@ -293,7 +293,8 @@ def write_markdown(r: dict[str, Any], out: Path, img_dir: Path) -> None:
         f"Server: `{r['servers']['sextant']}`. Load: `{r['bench_command']}` "
         "(closed loop, client-measured latency; server split = medians of `timings_ms`). The "
         "three servers of sections 3 and 4 run side by side and take each concurrency step in "
-        "turn, so their figures at one step are minutes apart at most.",
+        "turn, so their figures at one step are minutes apart at most; while one is measured "
+        "the other two are paused (SIGSTOP), as LitServe's idle workers poll.",
         "",
     ]
     L.append(format_table(r["http"].get("sextant") or []))

@@ -22,7 +22,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 import httpx
@@ -160,6 +160,21 @@ def stop(server: ServerProcess, grace_s: float = 20.0) -> int:
     except subprocess.TimeoutExpired:
         _signal_group(server, signal.SIGKILL)
         return server.wait(10.0)
+
+
+@contextlib.contextmanager
+def paused(servers: Iterable[ServerProcess]) -> Iterator[None]:
+    """SIGSTOP the process groups of ``servers`` for the block, SIGCONT after: servers side by
+    side on one machine then take no CPU from the one being measured (LitServe's idle worker
+    processes poll their queues: ~4% of a core here)."""
+    held = list(servers)
+    for server in held:
+        _signal_group(server, signal.SIGSTOP)
+    try:
+        yield
+    finally:
+        for server in held:
+            _signal_group(server, signal.SIGCONT)
 
 
 @contextlib.contextmanager

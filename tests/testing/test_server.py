@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import httpx
 import pytest
@@ -12,11 +14,40 @@ from service.testing.server import (
     ServerFailed,
     free_port,
     launch,
+    paused,
     read_log,
     running,
     stop,
     wait_ready,
 )
+
+
+def _states(server: subprocess.Popen[bytes]) -> set[str]:
+    """The run states (``/proc/PID/stat`` field 3) of the server and its child."""
+    pids = [server.pid, *map(int, Path(f"/proc/{server.pid}/task/{server.pid}/children")
+                             .read_text().split())]  # fmt: skip
+    return {Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()[0] for p in pids}
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_paused_servers_stop_with_their_children_and_go_on_after() -> None:
+    # a parent with one child process, as LitServe's server and its worker
+    code = "import subprocess, sys, time; subprocess.Popen([sys.executable, '-c', " \
+        "'import time; time.sleep(60)']); time.sleep(60)"  # fmt: skip
+    server = launch([sys.executable, "-c", code], free_port(), name="pair")
+    try:
+        deadline = time.monotonic() + 20
+        while len(Path(f"/proc/{server.pid}/task/{server.pid}/children").read_text().split()) < 1:
+            assert time.monotonic() < deadline, "the child did not start"
+            time.sleep(0.05)
+        assert "T" not in _states(server)
+        with paused([server]):
+            time.sleep(0.2)
+            assert _states(server) == {"T"}
+        time.sleep(0.2)
+        assert "T" not in _states(server)
+    finally:
+        stop(server, grace_s=5.0)
 
 
 def test_a_server_that_exits_fails_with_its_log_tail() -> None:
