@@ -41,6 +41,7 @@
 #   detector r7   train_pbr, lr 3e-4, 45 min (resumed from r6; side by side with kp2d r7)
 #   nocs r3       train_pbr, lr 3e-4, 30 min (resumed from r2; after detector r7)
 #   pvnet r2      train_pbr, lr 5e-4, 30 min (resumed from r1; after the three above)
+# (later rounds: below, one comment per session)
 # The RGB-D keypoint model (lmo-kp3d) keeps its from-scratch recipe on training/data/lmo_syn
 # (rounds 1-3 of the first bundled models; KP3D=1 reruns it).
 # Every finished round leaves training/weights/<model>.<round>.done next to the committed fp16
@@ -107,8 +108,9 @@ round() {  # model round minutes lr splits... ; the trainer resumes from the las
     cmd=(-m training.train_pose --kind "$model" --batch 32)
   fi
   # pvnet and nocs load the kp2d weights as they start, before kp2d r5 first overwrites them
+  # shellcheck disable=SC2086 # EXTRA: more trainer flags, word-split on purpose
   "$PY" "${cmd[@]}" --data "$DATA" "${splits[@]}" --threads 1 --resume --epochs 1000 \
-    --lr "$lr" --max-minutes "$minutes" --anneal-minutes "$((minutes - 1))" \
+    --lr "$lr" --max-minutes "$minutes" --anneal-minutes "$((minutes - 1))" ${EXTRA:-} \
     > "$LOGS/${r}_$model.log" 2>&1
   touch "$W/lmo-$model.$r.done"
 }
@@ -117,7 +119,7 @@ round() {  # model round minutes lr splits... ; the trainer resumes from the las
 round kp2d r4 95 1e-3 train_dense train_photo &
 wait
 round kp2d r5 125 5e-4 train_dense train_photo &
-round pvnet r1 100 1e-3 train_dense train_photo &
+EXTRA='--keypoints box' round pvnet r1 100 1e-3 train_dense train_photo &
 round nocs r1 110 1e-3 train_dense train_photo &
 wait
 round kp2d r6 140 4e-4 train_dense train_photo &
@@ -127,7 +129,7 @@ wait
 DATA=$V3 round kp2d r7 80 3e-4 train_pbr &
 { DATA=$V3 round detector r7 45 3e-4 train_pbr && DATA=$V3 round nocs r3 30 3e-4 train_pbr; } &
 wait
-DATA=$V3 round pvnet r2 30 5e-4 train_pbr
+DATA=$V3 EXTRA='--keypoints box' round pvnet r2 30 5e-4 train_pbr
 # session 7: these two ran beside a kp2d round 8 (95 min, lr 2e-4) that was not shipped (its
 # ADD(-S) fell 1.4 / 2.2 points on test_shift / test_dense; its weights are in git history)
 DATA=$V3 round detector r8 45 2e-4 train_pbr && DATA=$V3 round nocs r4 45 2e-4 train_pbr
@@ -140,12 +142,18 @@ DATA=$V3 round nocs r5 60 1.5e-4 train_pbr
 DATA=$V3 round nocs r6 38 1e-4 train_pbr
 # session 9: pvnet and dense side by side (one core each); the dense round 3 of session 8
 # (38 min, lr 3e-4) was not shipped, this one starts from dense r2 again
-DATA=$V3 round pvnet r3 100 4e-4 train_pbr &
+DATA=$V3 EXTRA='--keypoints box' round pvnet r3 100 4e-4 train_pbr &
 DATA=$V3 round dense r3 100 1.5e-4 train_pbr &
 wait
 # session 10: pvnet r4, beside a dense round 4 (55 min, lr 1e-4, from r3) that was not shipped
 # (lmo-dense -0.5 / -0.4 points ADD(-S) on test_shift / test_dense with ICP)
-DATA=$V3 round pvnet r4 110 3e-4 train_pbr
+DATA=$V3 EXTRA='--keypoints box' round pvnet r4 110 3e-4 train_pbr
+# session 11: pvnet r5 votes PVNet's surface keypoints (8 mesh vertices by farthest-point
+# sampling + the centre, in its manifest) instead of the box corners. Beside it: a twin at lr
+# 8e-4 (stopped after 5 epochs, ~1 deg behind), then a detector round 10 (45 min, lr 2e-4, on
+# train_pbr + a new train_pbr2 of 3000 frames, seed 34) that was not shipped (recall +0.8 /
+# -0.9 points on test_shift / test_dense, lmo-rgb 18.4 -> 18.4 / 18.7 -> 16.2)
+DATA=$V3 round pvnet r5 105 4e-4 train_pbr
 
 if [ "$KP3D" = 1 ]; then  # the first recipe, for the RGB-D keypoint model only
   OLD=training/data/lmo_syn

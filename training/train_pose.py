@@ -18,6 +18,7 @@ from torch.nn import functional as F  # noqa: N812
 
 from training.backbone import WEIGHTS_SOURCE
 from training.datasets import Cache, PoseSet, build_cache
+from training.lmo import KEYPOINT_SETS
 from training.nets import (
     Keypoints2D,
     Keypoints3D,
@@ -307,10 +308,17 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description="Train a bundled pose model")
     ap.add_argument("--kind", choices=sorted(CONFIGS), required=True)
     add_common_args(ap, epochs=15, batch=64)
+    ap.add_argument(
+        "--keypoints",
+        choices=sorted(KEYPOINT_SETS),
+        help="the keypoint set the targets use (default: the kind's; pvnet rounds 1-4: box)",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     cfg = CONFIGS[a.kind]
+    if a.keypoints is not None:
+        cfg = {**cfg, "keypoints": a.keypoints}
     splits = a.split or ["train"]
     parts = [
         PoseSet(

@@ -28,7 +28,8 @@ FOUND_AT = 0.1
 # each pipeline must get right, and the largest median over them of the best pose's ADD(-S) /
 # diameter (no pose: infinite). As shipped (detector round 8 at score threshold 0.2, the
 # compiled PnP with its POSIT seed) they get 4/20, median 0.50 d (lmo-rgb: kp2d round 7),
-# 2/20, 1.09 d (lmo-pvnet round 3; round 2 had 1/20, 1.96 d), 16/20, 0.008 d (lmo-rgbd:
+# 2/20, 1.10 d (lmo-pvnet round 5, the FPS keypoints; round 3 had 2/20, 1.09 d, round 2
+# 1/20, 1.96 d), 16/20, 0.008 d (lmo-rgbd:
 # lmo-nocs round 6 + ICP; 17/20 with round 5), 9/20, 0.13 d (lmo-kp3d), 14/20, 0.020 d
 # (lmo-dense round 3 + ICP; round 2 had 13/20, 0.021 d) and 1/20, 0.46 d (lmo-rgb-nocs:
 # lmo-nocs round 6 by PnP, no depth; 0.40 d with the SQPnP seed of session 8);

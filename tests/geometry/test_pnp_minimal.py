@@ -30,9 +30,11 @@ def test_p3p_finds_the_true_pose_among_its_solutions() -> None:
             min(np.abs(Rs[i] - R).max() + np.abs(ts[i] - t).max() / 1000 for i in range(count))
         )
     # Grunert's quartic loses digits on near-degenerate triangles: RANSAC hypotheses only need
-    # to land in the inliers' basin (LO and LM refine them)
+    # to land in the inliers' basin (LO and LM refine them). The digits lost depend on the
+    # code numba generates for the CPU: the 99th percentile was 1.3e-5 on one machine, under
+    # 1e-5 on others
     assert solved > 250
-    assert np.quantile(worst, 0.99) < 1e-5 and max(worst) < 1e-2
+    assert np.quantile(worst, 0.99) < 1e-4 and max(worst) < 1e-2
 
 
 def test_p3p_of_a_degenerate_triangle_gives_nothing() -> None:
