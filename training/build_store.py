@@ -220,11 +220,7 @@ def write_manifest(store: Path, name: str, lmo_dir: str | Path | None = None) ->
     # queues count items: images for the detector, crops (up to max_detections per image) for
     # the pose models, so a pose queue must hold many images' worth
     queue = 256 if name == "lmo-detector" else 2048
-    # the detector at batch 1: two calls side by side (batching.concurrency) do more per second
-    # than one batch on this CPU (in process, 3 rounds: 47.6 -> 50.8 frames/s at 8 in flight,
-    # 47.7 -> 51.2 at 16; docs/performance-settings.md)
-    batch = 1 if name == "lmo-detector" else 32
-    batching = {"max_batch_size": batch, "max_delay_ms": 2.0, "queue_size": queue}
+    batching = {"max_batch_size": 32, "max_delay_ms": 2.0, "queue_size": queue}
     man: dict = {
         "name": name,
         "version": 1,
