@@ -27,6 +27,7 @@ from service.pipeline.query import BuiltQuery, PoseOptions, build_query
 from service.pipeline.runner import PosePipeline, PoseQuery
 from service.runtime import Runtime
 from service.settings import Settings
+from service.store.loader import LoadedModel
 
 BATCHES = (1, 8, 32)
 OBJECT_COUNTS = (1, 4, 8)
@@ -62,7 +63,9 @@ def raw_model_throughput(rt: Runtime, p: PosePipeline, budget_s: float) -> list[
     return rows
 
 
-def _random_feeds(model: Any, batch: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+def _random_feeds(
+    model: LoadedModel, batch: int, rng: np.random.Generator
+) -> dict[str, np.ndarray]:
     feeds = {}
     for spec in model.manifest.inputs:
         shape = [batch] + [

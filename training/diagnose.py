@@ -38,7 +38,7 @@ from service.store.objects import ObjectModel
 MIN_VISIB = 0.3
 FOUND_AT = 0.1  # ADD(-S) as a fraction of the diameter
 ORACLE_SIGMAS_PX = (1.0, 2.0, 3.0, 5.0, 8.0)
-KINDS = ("keypoints2d", "vectorfield")
+KEYPOINT_2D_KINDS = ("keypoints2d", "vectorfield")
 
 
 @dataclass(frozen=True)
@@ -136,9 +136,10 @@ def diagnose(
         Path(store), pipeline, onnx={"intra_op_threads": 1}, batching={"warmup": False}
     )
     kind = runner.pipeline.kind
-    if kind not in KINDS:
+    if kind not in KEYPOINT_2D_KINDS:
         runner.close()
-        raise SystemExit(f"{pipeline} is a {kind} pipeline; this needs one of {', '.join(KINDS)}")
+        needs = ", ".join(KEYPOINT_2D_KINDS)
+        raise SystemExit(f"{pipeline} is a {kind} pipeline; this needs one of {needs}")
     solve = pose_kind(kind).solve
     rng = np.random.default_rng(seed)
     errors: list[np.ndarray] = []

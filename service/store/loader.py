@@ -150,11 +150,11 @@ def _check_pipeline(
     pose = models[p.pose_model].manifest
     k = keypoint_count(pose)
     if k is not None:
+        own = pose.keypoints_mm
+        whose = "its manifest gives" if own is not None else "has"
         for oid in pose.classes:
-            own = pose.keypoints_mm
             have = len(own[oid]) if own is not None else len(objects[oid].keypoints_mm)
             if have != k:
-                whose = "its manifest gives" if own is not None else "has"
                 raise ManifestError(
                     f"pose model {pose.name!r} predicts {k} keypoints but object {oid} "
                     f"{whose} {have}",

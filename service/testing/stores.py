@@ -18,6 +18,7 @@ import numpy as np
 
 from service.geometry.backproject import backproject_depth, sample_points
 from service.geometry.transforms import box_keypoints_mm, project_points, quat_xyzw_from_matrix
+from service.kinds.registry import pose_kind
 from service.pipeline.preprocess import crop_window, letterbox_params
 from service.testing.onnx_graphs import (
     DetectorAnswer,
@@ -300,9 +301,6 @@ def write_densepose_uv(root: Path) -> str:
     return "test-densepose-uv"
 
 
-KEYPOINT_KINDS = ("keypoints2d", "vectorfield", "keypoints3d")
-
-
 def build_store(
     root: Path, kinds: tuple[str, ...] = KINDS, model_keypoints_mm: np.ndarray | None = None
 ) -> Scenario:
@@ -336,7 +334,7 @@ def build_store(
             input_size=[CROP, CROP],
             **extra,
         )
-        if model_keypoints_mm is not None and kind in KEYPOINT_KINDS:
+        if model_keypoints_mm is not None and pose_kind(kind).keypoints is not None:
             manifest["keypoints_mm"] = {str(OBJECT_ID): model_keypoints_mm.tolist()}
         _write(root, f"models/{name}/manifest.json", manifest)
         _write_pipeline(root, f"test-{kind}", name, kind, default=kind == kinds[0])
